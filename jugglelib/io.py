@@ -1,0 +1,91 @@
+"""Atomic file writes: nothing is ever half-written to disk.
+
+Every file jugglelib writes goes through these helpers: the bytes go to a temporary file in the same
+folder, are flushed and fsynced, and the temporary file is renamed over the target (``os.replace`` is
+atomic on POSIX). A crash leaves either the old file or the new one, never a mixture.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, overwrite: bool = True) -> Path:
+    """Write ``data`` to ``path`` by temp-file-and-rename; refuse an existing file unless ``overwrite``."""
+    target = Path(path)
+    if not overwrite and target.exists():
+        raise FileExistsError(f"{target} exists; pass overwrite=True to replace it")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        if overwrite:
+            os.replace(tmp_name, target)
+        else:
+            os.link(tmp_name, target)  # fails if the target appeared meanwhile
+            os.unlink(tmp_name)
+    except BaseException:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+        raise
+    _fsync_dir(target.parent)
+    return target
+
+
+def atomic_write_text(path: str | os.PathLike, text: str, *, overwrite: bool = True) -> Path:
+    """Write UTF-8 ``text`` atomically (see :func:`atomic_write_bytes`)."""
+    return atomic_write_bytes(path, text.encode("utf-8"), overwrite=overwrite)
+
+
+_NUMBER_LIST = re.compile(r"\[\s*((?:-?[0-9][0-9.eE+-]*|null|true|false)(?:,\s*(?:-?[0-9][0-9.eE+-]*|null|true|false))*)\s*\]")
+
+
+def dumps_json(obj: Any) -> str:
+    """Indented JSON with every list of plain numbers on one line (readable vectors and matrix rows)."""
+    text = json.dumps(obj, indent=2, default=_to_json, allow_nan=False)
+    return _NUMBER_LIST.sub(lambda m: "[" + re.sub(r",\s+", ", ", m.group(1)) + "]", text) + "\n"
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any, *, overwrite: bool = True) -> Path:
+    """Write ``obj`` as JSON (see :func:`dumps_json`) atomically; numpy values become plain numbers/lists."""
+    return atomic_write_text(path, dumps_json(obj), overwrite=overwrite)
+
+
+def atomic_write_npz(path: str | os.PathLike, *, overwrite: bool = True, **arrays: np.ndarray) -> Path:
+    """Write numpy arrays to an ``.npz`` file atomically."""
+    import io
+
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return atomic_write_bytes(path, buffer.getvalue(), overwrite=overwrite)
+
+
+def _to_json(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"object of type {type(value).__name__} is not JSON serialisable")
