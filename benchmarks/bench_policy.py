@@ -45,11 +45,15 @@ def main() -> None:
     baseline = median_seconds(lambda: scipy_baseline(policy, t))
     q_ours = policy.reference(t)[0]
     q_scipy = scipy_baseline(policy, t)[0]
-    print(f"reference(t), 10 s at 500 Hz : {ours * 1e3:8.3f} ms  ({ours * 1e3 / 10:.3f} ms per second of motion)")
+    print(
+        f"reference(t), 10 s at 500 Hz : {ours * 1e3:8.3f} ms  ({ours * 1e3 / 10:.3f} ms per second of motion)"
+    )
     print(f"safety.check (incl. rebuild) : {check * 1e3:8.3f} ms")
     print(f"sample + check               : {(ours + check) * 1e3:8.3f} ms")
     print(f"scipy CubicHermiteSpline     : {baseline * 1e3:8.3f} ms (build + evaluate q, qd, qdd)")
-    print(f"ratio scipy / jugglelib      : {baseline / ours:8.2f}x   (max |dq| = {np.abs(q_ours - q_scipy).max():.1e} rad)")
+    print(
+        f"ratio scipy / jugglelib      : {baseline / ours:8.2f}x   (max |dq| = {np.abs(q_ours - q_scipy).max():.1e} rad)"
+    )
 
 
 if __name__ == "__main__":

@@ -60,7 +60,9 @@ def atomic_write_text(path: str | os.PathLike, text: str, *, overwrite: bool = T
     return atomic_write_bytes(path, text.encode("utf-8"), overwrite=overwrite)
 
 
-_NUMBER_LIST = re.compile(r"\[\s*((?:-?[0-9][0-9.eE+-]*|null|true|false)(?:,\s*(?:-?[0-9][0-9.eE+-]*|null|true|false))*)\s*\]")
+_NUMBER_LIST = re.compile(
+    r"\[\s*((?:-?[0-9][0-9.eE+-]*|null|true|false)(?:,\s*(?:-?[0-9][0-9.eE+-]*|null|true|false))*)\s*\]"
+)
 
 
 def dumps_json(obj: Any) -> str:

@@ -48,8 +48,18 @@ SCHEMA_VERSION = 1
 
 STROKE_POINTS: tuple[str, ...] = ("stroke_1", "stroke_2", "stroke_3")
 CYCLE_POINTS: tuple[str, ...] = ("throw_1", "catch_2", "throw_2", "catch_1")
-STROKE_SEGMENTS: tuple[str, ...] = ("start->stroke_1", "stroke_1->stroke_2", "stroke_2->stroke_3", "stroke_3->throw_1")
-CYCLE_SEGMENTS: tuple[str, ...] = ("throw_1->catch_2", "catch_2->throw_2", "throw_2->catch_1", "catch_1->throw_1")
+STROKE_SEGMENTS: tuple[str, ...] = (
+    "start->stroke_1",
+    "stroke_1->stroke_2",
+    "stroke_2->stroke_3",
+    "stroke_3->throw_1",
+)
+CYCLE_SEGMENTS: tuple[str, ...] = (
+    "throw_1->catch_2",
+    "catch_2->throw_2",
+    "throw_2->catch_1",
+    "catch_1->throw_1",
+)
 SEGMENT_LABELS: tuple[str, ...] = ("hold", *STROKE_SEGMENTS, *CYCLE_SEGMENTS)
 
 #: Mirror of a joint vector across the robot's sagittal plane: shoulder yaw and roll change sign.
@@ -299,7 +309,9 @@ class JugglingPolicy:
     def segments(self) -> Segments:
         """The 9 distinct segments (hold, stroke, one cycle) with their Hermite coefficients."""
         rest = np.zeros(N_JOINTS)
-        entry_q = np.vstack([self.start_position, self.start_position, self.stroke_positions, self.cycle_positions[:1]])
+        entry_q = np.vstack(
+            [self.start_position, self.start_position, self.stroke_positions, self.cycle_positions[:1]]
+        )
         entry_qd = np.vstack([rest, rest, self.stroke_velocities, self.cycle_velocities[:1]])
         cycle_q = np.vstack([self.cycle_positions, self.cycle_positions[:1]])
         cycle_qd = np.vstack([self.cycle_velocities, self.cycle_velocities[:1]])
@@ -492,12 +504,16 @@ def _replace(policy: JugglingPolicy, **changes) -> JugglingPolicy:
 def _require_covariance(cov: np.ndarray) -> None:
     if not np.array_equal(cov, cov.T):
         i, j = np.argwhere(cov != cov.T)[0]
-        raise PolicyError(f"gaussian.cov must be symmetric, but cov[{i}][{j}] = {cov[i, j]!r} != cov[{j}][{i}] = {cov[j, i]!r}")
+        raise PolicyError(
+            f"gaussian.cov must be symmetric, but cov[{i}][{j}] = {cov[i, j]!r} != cov[{j}][{i}] = {cov[j, i]!r}"
+        )
     try:
         np.linalg.cholesky(cov)
     except np.linalg.LinAlgError as exc:
         smallest = float(np.linalg.eigvalsh(cov)[0])
-        raise PolicyError(f"gaussian.cov must be positive definite, its smallest eigenvalue is {smallest:.3g}") from exc
+        raise PolicyError(
+            f"gaussian.cov must be positive definite, its smallest eigenvalue is {smallest:.3g}"
+        ) from exc
 
 
 # --------------------------------------------------------------------------------------------------
@@ -524,7 +540,10 @@ def _numbers(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
     flat_ok = (
         isinstance(value, list)
         and len(value) == shape[0]
-        and all((ok(x) if len(shape) == 1 else isinstance(x, list) and len(x) == shape[1] and all(map(ok, x))) for x in value)
+        and all(
+            (ok(x) if len(shape) == 1 else isinstance(x, list) and len(x) == shape[1] and all(map(ok, x)))
+            for x in value
+        )
     )
     if not flat_ok:
         raise PolicyError(f"field {where} must be numbers of shape {shape}, got {value!r}")
@@ -534,7 +553,9 @@ def _numbers(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
 def _points(section: dict, where: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     points = _get(section, "via_points", where, list)
     if len(points) != len(names):
-        raise PolicyError(f"field {where}.via_points must list {len(names)} via points {names}, got {len(points)}")
+        raise PolicyError(
+            f"field {where}.via_points must list {len(names)} via points {names}, got {len(points)}"
+        )
     q, qd = [], []
     for i, (point, expected) in enumerate(zip(points, names, strict=True)):
         at = f"{where}.via_points[{i}]"
@@ -552,7 +573,9 @@ def _parse(doc: Any) -> JugglingPolicy:
         raise PolicyError(f"field schema must be {SCHEMA!r}, got {schema!r}")
     version = _get(doc, "schema_version", "", int)
     if version != SCHEMA_VERSION:
-        raise PolicyError(f"field schema_version must be {SCHEMA_VERSION} (this jugglelib's format), got {version!r}")
+        raise PolicyError(
+            f"field schema_version must be {SCHEMA_VERSION} (this jugglelib's format), got {version!r}"
+        )
     joints = _get(doc, "joint_names", "", list)
     if tuple(joints) != JOINT_NAMES:
         raise PolicyError(f"field joint_names must be {list(JOINT_NAMES)}, got {joints!r}")
@@ -567,7 +590,9 @@ def _parse(doc: Any) -> JugglingPolicy:
         _get(doc, "gaussian", "", dict)
         names = _get(gaussian, "parameter_names", "gaussian", list)
         if tuple(names) != PARAMETER_NAMES:
-            raise PolicyError("field gaussian.parameter_names must list this jugglelib's 21 reduced parameters in order")
+            raise PolicyError(
+                "field gaussian.parameter_names must list this jugglelib's 21 reduced parameters in order"
+            )
         mean = _numbers(_get(gaussian, "mean", "gaussian", list), (N_PARAMETERS,), "gaussian.mean")
         cov = _numbers(_get(gaussian, "cov", "gaussian", list), (N_PARAMETERS, N_PARAMETERS), "gaussian.cov")
     return JugglingPolicy(

@@ -46,7 +46,9 @@ class Limits:
         for name in ("position_lower", "position_upper", "velocity", "acceleration"):
             value = np.array(getattr(self, name), dtype=float)
             if value.shape != (N_JOINTS,) or not np.all(np.isfinite(value)):
-                raise LimitsError(f"limits.{name} must be {N_JOINTS} finite numbers, got {getattr(self, name)!r}")
+                raise LimitsError(
+                    f"limits.{name} must be {N_JOINTS} finite numbers, got {getattr(self, name)!r}"
+                )
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         for name in ("velocity", "acceleration"):
@@ -181,7 +183,9 @@ class SafetyReport:
     def peak(self, quantity: str) -> np.ndarray:
         """Largest |value| per joint of ``quantity`` over the whole pattern (rad, rad/s or rad/s^2)."""
         k = QUANTITIES.index(quantity)
-        return np.maximum(np.abs(self.extrema.minimum[..., k]), np.abs(self.extrema.maximum[..., k])).max(axis=0)
+        return np.maximum(np.abs(self.extrema.minimum[..., k]), np.abs(self.extrema.maximum[..., k])).max(
+            axis=0
+        )
 
 
 class UnsafeTrajectoryError(ValueError):
@@ -251,7 +255,16 @@ def _violations(policy: JugglingPolicy, extrema: SegmentExtrema, limits: Limits)
     found: list[Violation] = []
     for s, label in enumerate(seg.labels):
         if label != "hold" and seg.durations[s] < limits.min_segment_duration:  # the hold is a rest
-            found.append(Violation("-", label, "duration", float(seg.durations[s]), limits.min_segment_duration, float(seg.start_times[s])))
+            found.append(
+                Violation(
+                    "-",
+                    label,
+                    "duration",
+                    float(seg.durations[s]),
+                    limits.min_segment_duration,
+                    float(seg.start_times[s]),
+                )
+            )
     bounds = {
         "position": (limits.safe_lower, limits.safe_upper),
         "velocity": (-limits.velocity, limits.velocity),
@@ -267,13 +280,33 @@ def _violations(policy: JugglingPolicy, extrema: SegmentExtrema, limits: Limits)
                 if low < lower[j]:
                     limit = lower[j] if quantity == "position" else upper[j]
                     value = low if quantity == "position" else -low
-                    found.append(Violation(joint, label, quantity, float(value), float(limit), float(extrema.time_of_minimum[s, j, k])))
+                    found.append(
+                        Violation(
+                            joint,
+                            label,
+                            quantity,
+                            float(value),
+                            float(limit),
+                            float(extrema.time_of_minimum[s, j, k]),
+                        )
+                    )
                 if high > upper[j]:
-                    found.append(Violation(joint, label, quantity, float(high), float(upper[j]), float(extrema.time_of_maximum[s, j, k])))
+                    found.append(
+                        Violation(
+                            joint,
+                            label,
+                            quantity,
+                            float(high),
+                            float(upper[j]),
+                            float(extrema.time_of_maximum[s, j, k]),
+                        )
+                    )
     return found
 
 
-def check(policy: JugglingPolicy, limits: Limits | None = None, *, raise_on_violation: bool = True) -> SafetyReport:
+def check(
+    policy: JugglingPolicy, limits: Limits | None = None, *, raise_on_violation: bool = True
+) -> SafetyReport:
     """Check every segment of ``policy`` against ``limits`` (default :meth:`Limits.default`).
 
     Returns a :class:`SafetyReport`; when a limit is broken and ``raise_on_violation`` is true, raises
@@ -288,7 +321,9 @@ def check(policy: JugglingPolicy, limits: Limits | None = None, *, raise_on_viol
     finite = np.all(np.isfinite(extrema.minimum)) and np.all(np.isfinite(extrema.maximum))
     if not finite:  # cannot happen for a validated policy; kept as the last line of defence
         raise ValueError("trajectory contains non-finite values")
-    report = SafetyReport(tuple(_violations(policy, extrema, limits)), extrema, policy.segments.labels, limits)
+    report = SafetyReport(
+        tuple(_violations(policy, extrema, limits)), extrema, policy.segments.labels, limits
+    )
     if raise_on_violation and not report.ok:
         raise UnsafeTrajectoryError(report)
     return report

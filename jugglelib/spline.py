@@ -29,7 +29,9 @@ def hermite_coefficients(q0, qd0, q1, qd1, duration) -> np.ndarray:
 
     Inputs broadcast together; the result has the broadcast shape with a trailing axis of 4.
     """
-    q0, qd0, q1, qd1, t = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (q0, qd0, q1, qd1, duration)))
+    q0, qd0, q1, qd1, t = np.broadcast_arrays(
+        *(np.asarray(x, dtype=float) for x in (q0, qd0, q1, qd1, duration))
+    )
     a2 = 3.0 * (q1 - q0) / t**2 - (qd1 + 2.0 * qd0) / t
     a3 = 2.0 * (q0 - q1) / t**3 + (qd1 + qd0) / t**2
     return np.stack([q0, qd0, a2, a3], axis=-1)

@@ -21,7 +21,9 @@ def full_vectors(draw, position_spread=0.6, max_velocity=4.0, durations=(0.03, 0
     position = kinds == "[rad]"
     velocity = kinds == "[rad/s]"
     duration = kinds == "[s]"
-    full[position] += draw(arrays(float, int(position.sum()), elements=_floats(-position_spread, position_spread)))
+    full[position] += draw(
+        arrays(float, int(position.sum()), elements=_floats(-position_spread, position_spread))
+    )
     full[velocity] = draw(arrays(float, int(velocity.sum()), elements=_floats(-max_velocity, max_velocity)))
     full[duration] = draw(arrays(float, int(duration.sum()), elements=_floats(*durations)))
     return full

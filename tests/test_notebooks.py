@@ -22,7 +22,12 @@ def run_notebook(path: Path, timeout: int = 600) -> None:
     os.environ[TEST_MODE_VARIABLE] = "1"  # inherited by the kernel nbclient starts
     os.environ.setdefault("MPLBACKEND", "Agg")
     try:
-        NotebookClient(notebook, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+        NotebookClient(
+            notebook,
+            timeout=timeout,
+            kernel_name="python3",
+            resources={"metadata": {"path": str(path.parent)}},
+        ).execute()
     finally:
         os.environ.pop(TEST_MODE_VARIABLE, None)
 

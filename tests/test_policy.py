@@ -33,13 +33,17 @@ def knots(policy, n_cycles):
     times = [0.0, policy.hold]
     q = [policy.start_position, policy.start_position]
     qd = [np.zeros(4), np.zeros(4)]
-    for p, v, d in zip(policy.stroke_positions, policy.stroke_velocities, policy.stroke_durations[:3], strict=True):
+    for p, v, d in zip(
+        policy.stroke_positions, policy.stroke_velocities, policy.stroke_durations[:3], strict=True
+    ):
         times.append(times[-1] + d)
         q.append(p)
         qd.append(v)
     t = policy.hold + policy.stroke_durations.sum()
     for _ in range(n_cycles):
-        for p, v, d in zip(policy.cycle_positions, policy.cycle_velocities, policy.cycle_durations, strict=True):
+        for p, v, d in zip(
+            policy.cycle_positions, policy.cycle_velocities, policy.cycle_durations, strict=True
+        ):
             times.append(t)
             q.append(p)
             qd.append(v)
@@ -88,7 +92,9 @@ def test_c1_continuity_at_every_join_including_wrap_and_stroke_to_cycle(policy):
     successor = [1, 2, 3, 4, 5, 6, 7, 8, 5]  # hold->stroke..., stroke_3->throw_1 = 5, cycle wraps 8 -> 5
     for s, nxt in enumerate(successor):
         for k in (0, 1):  # position, velocity
-            np.testing.assert_allclose(ends[k][s], starts[k][nxt], atol=1e-8, err_msg=f"{seg.labels[s]} -> {seg.labels[nxt]}")
+            np.testing.assert_allclose(
+                ends[k][s], starts[k][nxt], atol=1e-8, err_msg=f"{seg.labels[s]} -> {seg.labels[nxt]}"
+            )
 
 
 def test_cycle_is_periodic():
@@ -259,7 +265,9 @@ def test_json_round_trip_with_gaussian(tmp_path):
     loaded = JugglingPolicy.load(tmp_path / "g.json")
     np.testing.assert_array_equal(loaded.mean, policy.mean)
     np.testing.assert_array_equal(loaded.cov, policy.cov)
-    assert json.loads((tmp_path / "g.json").read_text())["gaussian"]["parameter_names"] == list(PARAMETER_NAMES)
+    assert json.loads((tmp_path / "g.json").read_text())["gaussian"]["parameter_names"] == list(
+        PARAMETER_NAMES
+    )
 
 
 def test_save_refuses_to_overwrite_unless_asked(tmp_path):
@@ -322,7 +330,9 @@ def test_non_finite_and_non_pd_gaussian_are_refused(tmp_path):
         JugglingPolicy.load(tmp_path / "pd.json")
 
 
-@pytest.mark.parametrize("text, match", [("{not json", "not valid JSON"), ("[]", "JSON object"), ("", "not valid JSON")])
+@pytest.mark.parametrize(
+    "text, match", [("{not json", "not valid JSON"), ("[]", "JSON object"), ("", "not valid JSON")]
+)
 def test_unreadable_files_get_a_clear_error(tmp_path, text, match):
     (tmp_path / "x.json").write_text(text)
     with pytest.raises(PolicyError, match=match):

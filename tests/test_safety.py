@@ -109,7 +109,10 @@ def test_short_segment_is_refused():
     limits = Limits.default()
     theta = REFERENCE.to_vector().copy()
     theta[PARAMETER_NAMES.index("stroke.duration.stroke_3_to_throw_1 [s]")] = 0.03
-    with pytest.raises(UnsafeTrajectoryError, match=r"segment stroke_3->throw_1 lasts 0.03 s, shorter than the minimum 0.04 s"):
+    with pytest.raises(
+        UnsafeTrajectoryError,
+        match=r"segment stroke_3->throw_1 lasts 0.03 s, shorter than the minimum 0.04 s",
+    ):
         check(REFERENCE.from_vector(theta), limits)
 
 
