@@ -30,6 +30,7 @@ The map reduced -> full is ``full = E @ theta`` with a 64 x 21 matrix of 0 and +
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
@@ -419,7 +420,7 @@ class JugglingPolicy:
 
     def with_gaussian(self, mean, cov) -> JugglingPolicy:
         """This pattern with a Gaussian N(mean, cov) over the reduced vector attached (None, None removes it)."""
-        return _replace(self, mean=mean, cov=cov)
+        return dataclasses.replace(self, mean=mean, cov=cov)
 
     # ---- JSON -----------------------------------------------------------------------------------
 
@@ -487,18 +488,6 @@ class JugglingPolicy:
             return _parse(doc)
         except PolicyError as exc:
             raise PolicyError(f"policy file {path}: {exc}") from exc
-
-
-def _replace(policy: JugglingPolicy, **changes) -> JugglingPolicy:
-    fields = {
-        name: getattr(policy, name)
-        for name in (
-            "start_position stroke_positions stroke_velocities stroke_durations cycle_positions "
-            "cycle_velocities cycle_durations hold mean cov name description"
-        ).split()
-    }
-    fields.update(changes)
-    return JugglingPolicy(**fields)
 
 
 def _require_covariance(cov: np.ndarray) -> None:
