@@ -65,4 +65,5 @@ def test_test_mode_is_read_through_one_helper(monkeypatch):
     monkeypatch.setenv(TEST_MODE_VARIABLE, "1")
     assert running_as_test() and choose(20, 2) == 2
     for path in NOTEBOOKS:
-        assert TEST_MODE_VARIABLE not in path.read_text(), f"{path.name} reads the variable directly"
+        code = "\n".join(c.source for c in jupytext.read(path).cells if c.cell_type == "code")
+        assert "environ" not in code and "getenv" not in code, f"{path.name} reads the environment directly"
