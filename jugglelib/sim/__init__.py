@@ -1,0 +1,46 @@
+"""MuJoCo simulation of the juggling setup: the model, environment noise and batched rollouts.
+
+=============================  ====================================================================
+:func:`load_model`             the scene (arm, funnel, two balls, floor, launcher) as ``mujoco.MjModel``
+:func:`rollouts`               N noisy rollouts of one policy, or one rollout of each of N policies
+:func:`rollouts_of_parameters` one rollout per reduced parameter vector (rows of an (N, 21) array)
+:func:`simulate_references`    rollouts of plain reference arrays (q_ref, qd_ref)
+:class:`NoiseModel`            launcher, seating and torque noise (``noise=None``: deterministic)
+:class:`RolloutResult`         durations (the episodic return), catches, optional recordings
+=============================  ====================================================================
+
+The reward and the catch rule are defined in :mod:`jugglelib.reward`.
+"""
+
+from jugglelib.sim.model import SCENE_PATH, load_model
+from jugglelib.sim.noise import EpisodeNoise, NoiseModel, NoiseModelError
+from jugglelib.sim.rollout import (
+    DEFAULT_NOISE,
+    Recording,
+    RolloutInputError,
+    RolloutResult,
+    SimulationError,
+    UnsafeRolloutError,
+    policies_from_vectors,
+    rollouts,
+    rollouts_of_parameters,
+    simulate_references,
+)
+
+__all__ = [
+    "DEFAULT_NOISE",
+    "SCENE_PATH",
+    "EpisodeNoise",
+    "NoiseModel",
+    "NoiseModelError",
+    "Recording",
+    "RolloutInputError",
+    "RolloutResult",
+    "SimulationError",
+    "UnsafeRolloutError",
+    "load_model",
+    "policies_from_vectors",
+    "rollouts",
+    "rollouts_of_parameters",
+    "simulate_references",
+]

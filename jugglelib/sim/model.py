@@ -1,0 +1,112 @@
+"""The MuJoCo model of the juggling setup: loading it and reading its layout.
+
+The model files ship inside the package (``jugglelib/assets/wam4/``: ``wam4.xml`` the arm with its funnel,
+``scene.xml`` the arm, two balls, floor and launcher); README.md there derives every figure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
+
+MODEL_DIR = Path(str(resources.files("jugglelib") / "assets" / "wam4"))
+SCENE_PATH = MODEL_DIR / "scene.xml"
+ROBOT_PATH = MODEL_DIR / "wam4.xml"
+BALL_NAMES = ("ball_1", "ball_2")
+SEAT_SITE = "ball_seat"
+HOME_KEY = "home"
+
+
+def load_model(path: str | Path = SCENE_PATH) -> mujoco.MjModel:
+    """A freshly compiled ``mujoco.MjModel`` of the juggling scene (or of another model file of this folder)."""
+    return mujoco.MjModel.from_xml_path(str(path))
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the scene keeps what jugglelib.sim reads and writes (indices into MjData arrays)."""
+
+    arm_qpos: np.ndarray  # (4,) qpos addresses of the arm joints, JOINT_NAMES order
+    arm_dof: np.ndarray  # (4,) dof addresses of the arm joints
+    ball_qpos: np.ndarray  # (2,) qpos address of each ball's free joint (position, then quaternion)
+    funnel_body: int  # body id of the funnel (its frame: origin at the apex, +z the axis)
+    seat_site: int  # site id of the ball seat
+    sensor_arm: slice  # sensordata: arm joint angles (4)
+    sensor_balls: slice  # sensordata: ball 1 then ball 2 centre (6)
+    sensor_seat: slice  # sensordata: ball seat position (3)
+    actuators: np.ndarray  # (4,) actuator ids, JOINT_NAMES order
+
+
+def layout(model: mujoco.MjModel) -> Layout:
+    """The :class:`Layout` of a scene model; raises ValueError naming anything the scene lacks."""
+
+    def ident(kind: mujoco.mjtObj, name: str) -> int:
+        i = mujoco.mj_name2id(model, kind, name)
+        if i < 0:
+            raise ValueError(f"model has no {kind.name[6:].lower()} named {name!r}")
+        return i
+
+    joints = [ident(mujoco.mjtObj.mjOBJ_JOINT, n) for n in JOINT_NAMES]
+    balls = [ident(mujoco.mjtObj.mjOBJ_JOINT, n) for n in BALL_NAMES]
+
+    def sensor(name: str, size: int) -> slice:
+        s = ident(mujoco.mjtObj.mjOBJ_SENSOR, name)
+        if model.sensor_dim[s] != size:
+            raise ValueError(f"sensor {name!r} must have dimension {size}, has {model.sensor_dim[s]}")
+        return slice(int(model.sensor_adr[s]), int(model.sensor_adr[s]) + size)
+
+    arm = [sensor(n, 1) for n in JOINT_NAMES]
+    ball = [sensor(n, 3) for n in BALL_NAMES]
+    if [s.start for s in arm] != list(range(arm[0].start, arm[0].start + N_JOINTS)) or ball[1].start != ball[
+        0
+    ].stop:
+        raise ValueError("the arm joint sensors and the ball sensors must be consecutive, in order")
+    return Layout(
+        arm_qpos=np.array([model.jnt_qposadr[j] for j in joints]),
+        arm_dof=np.array([model.jnt_dofadr[j] for j in joints]),
+        ball_qpos=np.array([model.jnt_qposadr[j] for j in balls]),
+        funnel_body=ident(mujoco.mjtObj.mjOBJ_BODY, "funnel"),
+        seat_site=ident(mujoco.mjtObj.mjOBJ_SITE, SEAT_SITE),
+        sensor_arm=slice(arm[0].start, arm[-1].stop),
+        sensor_balls=slice(ball[0].start, ball[1].stop),
+        sensor_seat=sensor(SEAT_SITE, 3),
+        actuators=np.array([ident(mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in JOINT_NAMES]),
+    )
+
+
+def ball_seat_frame(
+    model: mujoco.MjModel, q, data: mujoco.MjData | None = None, *, lay: Layout | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """World position (m) of the ball seat and rotation (3, 3) of the funnel frame at arm pose ``q`` (rad).
+
+    Forward kinematics only (the rest of ``data``'s state is left as it was, except the arm's qpos).
+    ``lay``: the model's :func:`layout`, if already at hand.
+    """
+    data = mujoco.MjData(model) if data is None else data
+    lay = layout(model) if lay is None else lay
+    data.qpos[lay.arm_qpos] = q
+    mujoco.mj_kinematics(model, data)
+    return data.site_xpos[lay.seat_site].copy(), data.xmat[lay.funnel_body].reshape(3, 3).copy()
+
+
+def release_point(model: mujoco.MjModel) -> np.ndarray:
+    """Ball 2's nominal release point (m): its position in the scene's default pose (qpos0)."""
+    lay = layout(model)
+    adr = lay.ball_qpos[1]
+    return model.qpos0[adr : adr + 3].copy()
+
+
+def controls(q_ref, qd_ref) -> np.ndarray:
+    """Actuator controls of the native PD: ctrl = Kp q_ref + Kd qd_ref (N m), gains from :func:`jugglelib.wam.wam4`.
+
+    With the actuators' bias -Kp q - Kd qd this commands Kp (q_ref - q) + Kd (qd_ref - qd) before the
+    gravity compensation is added and the sum saturated at the torque limits.
+    """
+    spec = wam4()
+    return spec.kp * np.asarray(q_ref, dtype=float) + spec.kd * np.asarray(qd_ref, dtype=float)

@@ -1,0 +1,120 @@
+"""Environment noise of the simulated juggling setup: seeded, documented, off with ``noise=None``.
+
+What varies from rollout to rollout on the real system, and how it is realised here (all exact, native):
+
+* **launcher release position**: ball 2 starts at the launcher's release point plus an offset
+  N(0, release_position_sigma^2) per world axis (m).
+* **launcher release time**: the episode clock starts at ball 2's release (as on the robot, where the
+  release is detected and starts the episode). A release delta seconds later than the arm's schedule
+  expects is the arm running delta ahead: the reference is evaluated at max(t + delta, 0), delta ~
+  N(0, release_time_sigma^2). The arm rests at its start pose for the policy's hold (0.1 s) first, so
+  for |delta| up to the hold this is exactly a release-time jitter; delta is clipped to +-hold.
+* **seating of ball 1**: ball 1 starts off the ball seat by an offset N(0, seat_sigma^2) along each of the
+  two axes across the funnel (m), raised along the funnel axis until it just touches the funnel wall
+  (lift = |offset| / tan(alpha), alpha the funnel half-angle), at rest; it slides towards the seat.
+* **torque noise**: white Gaussian torque N(0, torque_sigma_j^2) (N m) added to every joint's command at
+  every control step (it rides on the actuator control, before the torque saturation).
+
+Each rollout draws its noise from its own generator, spawned from the seed: rollout i's noise depends on
+(seed, i) only, not on the batch size, the chunking or the thread count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from jugglelib.wam import N_JOINTS
+
+
+class NoiseModelError(ValueError):
+    """A noise setting is malformed (negative, non-finite or of the wrong shape)."""
+
+
+def _sigma(value, name: str, shape: tuple[int, ...] = ()) -> float | tuple[float, ...]:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise NoiseModelError(f"noise.{name} must be a number >= 0, got {value!r}") from exc
+    if shape and array.shape == ():
+        array = np.full(shape, float(array))
+    if array.shape != shape:
+        raise NoiseModelError(f"noise.{name} must have shape {shape or 'scalar'}, got {value!r}")
+    if not np.all(np.isfinite(array)) or np.any(array < 0):
+        raise NoiseModelError(f"noise.{name} must be finite and >= 0, got {value!r}")
+    return tuple(float(x) for x in array) if shape else float(array)
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Standard deviations of the environment noise (SI units).
+
+    Defaults: the issue's minimum figures for the launcher and the seating, and a torque noise that moves
+    the arm by about 1 mrad (1 mm at the funnel) over a throw. Scale: ball 2 falls straight down, so 1 cm
+    at the release is 1 cm where it meets the funnel; the funnel moves at up to ~4 m/s, so 5 ms of timing
+    is up to 2 cm of its position at a catch; mujoco-notes.md found 2 mrad of via-point noise enough to
+    break most rollouts of a tuned pattern.
+    """
+
+    release_position_sigma: float = 0.01  # m, per world axis, ball 2's release point
+    release_time_sigma: float = 0.005  # s, ball 2's release relative to the arm's schedule
+    seat_sigma: float = 0.003  # m, per axis across the funnel, ball 1's start off the ball seat
+    torque_sigma: tuple[float, ...] = (0.5, 0.5, 0.2, 0.2)  # N m per joint, white, every control step
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "release_position_sigma", _sigma(self.release_position_sigma, "release_position_sigma")
+        )
+        object.__setattr__(self, "release_time_sigma", _sigma(self.release_time_sigma, "release_time_sigma"))
+        object.__setattr__(self, "seat_sigma", _sigma(self.seat_sigma, "seat_sigma"))
+        object.__setattr__(self, "torque_sigma", _sigma(self.torque_sigma, "torque_sigma", (N_JOINTS,)))
+
+
+@dataclass(frozen=True)
+class EpisodeNoise:
+    """The start-of-episode draws of one batch of rollouts (``noise=None`` gives all zeros)."""
+
+    release_offset: np.ndarray  # (N, 3) m, added to ball 2's release point
+    release_delay: np.ndarray  # (N,) s, delta: the reference is evaluated at max(t + delta, 0)
+    seat_offset: np.ndarray  # (N, 2) m, ball 1 off the seat across the funnel
+
+
+def generators(seed, n: int) -> list[np.random.Generator]:
+    """One independent generator per rollout, spawned from ``seed`` (int, SeedSequence or Generator)."""
+    if isinstance(seed, np.random.Generator):
+        return list(seed.spawn(n))
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer, np.random.SeedSequence)):
+        raise TypeError(f"seed must be an int, a numpy SeedSequence or a Generator, got {seed!r}")
+    sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+    return [np.random.default_rng(child) for child in sequence.spawn(n)]
+
+
+def draw_episode(noise: NoiseModel | None, rngs: list[np.random.Generator], holds) -> EpisodeNoise:
+    """Start-of-episode noise for each rollout; each generator draws release (3), delay (1), seat (2) in order.
+
+    ``holds`` (N,) s: each rollout's hold at the start pose, the bound of |delta|.
+    """
+    n = len(rngs)
+    if noise is None:
+        return EpisodeNoise(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 2)))
+    release = np.empty((n, 3))
+    delay = np.empty(n)
+    seat = np.empty((n, 2))
+    for i, rng in enumerate(rngs):
+        release[i] = rng.normal(0.0, noise.release_position_sigma, 3)
+        delay[i] = rng.normal(0.0, noise.release_time_sigma)
+        seat[i] = rng.normal(0.0, noise.seat_sigma, 2)
+    holds = np.asarray(holds, dtype=float)
+    return EpisodeNoise(release, np.clip(delay, -holds, holds), seat)
+
+
+def draw_torques(noise: NoiseModel | None, rngs: list[np.random.Generator], nstep: int) -> np.ndarray | None:
+    """Torque noise (len(rngs), nstep, 4) in N m for the next ``nstep`` control steps (None without noise).
+
+    Each generator continues its own stream, so drawing in chunks gives the same numbers as one draw.
+    """
+    if noise is None or not any(noise.torque_sigma):
+        return None
+    sigma = np.asarray(noise.torque_sigma)
+    return np.stack([rng.standard_normal((nstep, N_JOINTS)) for rng in rngs]) * sigma
