@@ -1,0 +1,158 @@
+"""UDP receiver for NatNet frame-of-data datagrams, unicast or multicast, on a configurable port.
+
+Motive's defaults: data on port 1511, multicast group 239.255.42.99. In multicast mode the receiver binds
+the group address and port and joins the group on ``interface`` (the local address of the network card
+that faces Motive; 127.0.0.1 for the simulated twin). In unicast mode it binds ``interface`` and the port.
+(Motive's own unicast mode also wants the client to announce itself on the command port 1510 and send
+keep-alives; that handshake is not implemented here: stream multicast, or broadcast to a fixed port.)
+
+Datagrams that are not frames (other message ids) are skipped and counted; malformed frames are counted
+with their error (``errors="count"``, the default, keeps a live stream going past one bad packet) or
+raised (``errors="raise"``). The socket is closed by :meth:`NatNetReceiver.close` or the ``with`` block.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import select
+import socket
+import time
+from collections.abc import Iterator
+
+from jugglelib.tracking.natnet import (
+    MAX_PACKET_BYTES,
+    NAT_FRAMEOFDATA,
+    Frame,
+    NatNetError,
+    check_version,
+    message_id,
+    parse_frame,
+)
+
+DEFAULT_DATA_PORT = 1511
+DEFAULT_MULTICAST_GROUP = "239.255.42.99"
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024  # a few seconds of frames if the reader stalls
+
+
+class NatNetReceiver:
+    """Receive and parse NatNet frames (``version`` as announced by the server, default 4.1).
+
+    ``port=0`` binds an ephemeral port (see :attr:`port`), which is what tests use.
+    """
+
+    def __init__(
+        self,
+        port: int = DEFAULT_DATA_PORT,
+        *,
+        multicast_group: str | None = None,
+        interface: str = "127.0.0.1",
+        version=(4, 1),
+        errors: str = "count",
+        receive_buffer: int = RECEIVE_BUFFER_BYTES,
+    ):
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ValueError(f"port must be an int in 0..65535, got {port!r}")
+        if errors not in ("count", "raise"):
+            raise ValueError(f"errors must be 'count' or 'raise', got {errors!r}")
+        try:
+            iface = ipaddress.IPv4Address(interface)
+            group = ipaddress.IPv4Address(multicast_group) if multicast_group is not None else None
+        except ipaddress.AddressValueError as exc:
+            raise ValueError(f"interface and multicast_group must be IPv4 addresses: {exc}") from None
+        if group is not None and not group.is_multicast:
+            raise ValueError(f"multicast_group {multicast_group} is not a multicast address (224.0.0.0/4)")
+        self.version = check_version(version)
+        self.errors = errors
+        self.packets = 0
+        self.frames = 0
+        self.skipped = 0
+        self.bad = 0
+        self.last_error: NatNetError | None = None
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(receive_buffer))
+            if group is None:
+                self._sock.bind((str(iface), port))
+            else:
+                self._sock.bind((str(group), port))
+                membership = socket.inet_aton(str(group)) + socket.inet_aton(str(iface))
+                self._sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+        except OSError:
+            self._sock.close()
+            raise
+        self.multicast_group = str(group) if group is not None else None
+        self.interface = str(iface)
+
+    @property
+    def port(self) -> int:
+        """The bound port."""
+        return self._sock.getsockname()[1]
+
+    @property
+    def closed(self) -> bool:
+        return self._sock.fileno() < 0
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def _handle(self, data: bytes) -> Frame | None:
+        self.packets += 1
+        try:
+            if message_id(data) != NAT_FRAMEOFDATA:
+                self.skipped += 1
+                return None
+            frame = parse_frame(data, self.version)
+        except NatNetError as exc:
+            self.bad += 1
+            self.last_error = exc
+            if self.errors == "raise":
+                raise
+            return None
+        self.frames += 1
+        return frame
+
+    def recv(self, timeout: float | None = None) -> Frame | None:
+        """The next frame, or None if none arrived within ``timeout`` s (None: wait for ever)."""
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        while True:
+            wait = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            ready, _, _ = select.select([self._sock], [], [], wait)
+            if not ready:
+                return None
+            data = self._sock.recv(MAX_PACKET_BYTES)
+            frame = self._handle(data)
+            if frame is not None:
+                return frame
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+
+    def drain(self) -> list[Frame]:
+        """Every frame already waiting in the socket buffer, without blocking."""
+        frames = []
+        while select.select([self._sock], [], [], 0.0)[0]:
+            frame = self._handle(self._sock.recv(MAX_PACKET_BYTES))
+            if frame is not None:
+                frames.append(frame)
+        return frames
+
+    def iter_frames(self, timeout: float = 1.0) -> Iterator[Frame]:
+        """Frames until none arrives for ``timeout`` s."""
+        while (frame := self.recv(timeout)) is not None:
+            yield frame
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> NatNetReceiver:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        where = f"{self.multicast_group} via {self.interface}" if self.multicast_group else self.interface
+        state = "closed" if self.closed else f"port {self.port}"
+        return (
+            f"NatNetReceiver({where}, {state}, {self.frames} frames, {self.bad} bad, {self.skipped} skipped)"
+        )
