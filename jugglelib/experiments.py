@@ -1,0 +1,237 @@
+"""The paper's experiments in simulation: evaluation, batch-size study, endurance, ablation.
+
+Each study is a pure-ish function of its settings and seeds that writes its results (JSON) and figure
+into a folder; the command-line subcommands in :mod:`jugglelib.cli` are thin wrappers. Seed studies fan
+out over an executor (:mod:`jugglelib.executors`); every task carries its own seed and runs with one
+simulation thread, so a study's numbers do not depend on the executor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jugglelib import figures
+from jugglelib.executors import run_tasks
+from jugglelib.io import atomic_write_json
+from jugglelib.learning import EVALUATION_STREAM, LearnConfig, RunFolder, episode_seed, learn
+from jugglelib.policy import JugglingPolicy
+
+ENDURANCE_STREAM = 13
+
+
+# --------------------------------------------------------------------------------------------------
+# Evaluation of a policy's pattern (its mean)
+# --------------------------------------------------------------------------------------------------
+
+
+def evaluate_policy(
+    policy: JugglingPolicy,
+    *,
+    rollouts: int = 30,
+    max_duration: float = 120.0,
+    seed: int = 0,
+    noise: bool = True,
+    nthread: int | None = None,
+) -> dict[str, Any]:
+    """Juggling durations (s) and catches of ``rollouts`` noisy rollouts of the policy's own pattern."""
+    from jugglelib import safety, sim
+
+    safety.check(policy)
+    result = sim.rollouts(
+        policy,
+        rollouts,
+        seed=np.random.default_rng(episode_seed(seed, 0, EVALUATION_STREAM)),
+        noise=sim.NoiseModel() if noise else None,
+        max_duration=max_duration,
+        nthread=nthread,
+    )
+    durations = np.asarray(result.durations, dtype=float)
+    return {
+        "policy": policy.name,
+        "rollouts": rollouts,
+        "max_duration": max_duration,
+        "seed": seed,
+        "durations": durations.tolist(),
+        "catches": np.asarray(result.catches).tolist(),
+        "mean_duration": float(durations.mean()),
+        "full_duration_fraction": float(np.mean(durations >= max_duration)),
+    }
+
+
+def evaluate_policies(
+    paths: Sequence[str | os.PathLike], out: str | os.PathLike | None = None, **kwargs
+) -> dict[str, Any]:
+    """Evaluate each policy file (same seeds for all) and draw the comparison (the paper's Figure 2(b))."""
+    results = {}
+    for path in paths:
+        policy = JugglingPolicy.load(path)
+        results[policy.name or Path(path).stem] = evaluate_policy(policy, **kwargs)
+    report = {"policies": results}
+    if out is not None:
+        out = Path(out)
+        atomic_write_json(out / "evaluation.json", report)
+        durations = {name: r["durations"] for name, r in results.items()}
+        figures.save(
+            figures.evaluation(durations, max_duration=kwargs.get("max_duration", 120.0)),
+            out / "evaluation.png",
+        )
+    return report
+
+
+# --------------------------------------------------------------------------------------------------
+# One seed of a study: learn, then evaluate the final mean
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedTask:
+    """One learning run of a study and the evaluation of its final mean."""
+
+    config: LearnConfig
+    out: str  # run folder of this seed (resumed if it exists)
+    eval_rollouts: int = 10
+    eval_max_duration: float = 10.0
+
+
+def run_seed(task: SeedTask) -> dict[str, Any]:
+    """Learn (or resume) into ``task.out``, then evaluate the final policy mean; a plain dict of figures."""
+    config = dataclasses.replace(task.config, nthread=1)
+    folder = RunFolder(task.out)
+    resume = folder.config_file.exists()
+    result = learn(config, task.out, resume=resume, figures=False)
+    final = JugglingPolicy.load(Path(task.out) / "final_policy.json")
+    evaluation = evaluate_policy(
+        final,
+        rollouts=task.eval_rollouts,
+        max_duration=task.eval_max_duration,
+        seed=config.seed,
+        nthread=1,
+    )
+    return {
+        "seed": config.seed,
+        "rollouts": config.rollouts,
+        "algorithm": config.algorithm,
+        "episode_mean_return": result.returns.mean(axis=1).tolist(),
+        "kl": [record.get("kl", float("nan")) for record in result.history],
+        "final_mean_duration": evaluation["mean_duration"],
+        "final_durations": evaluation["durations"],
+    }
+
+
+def _seed_tasks(
+    base: LearnConfig, out: Path, seeds: Sequence[int], **variants: Sequence[Any]
+) -> list[SeedTask]:
+    key, values = next(iter(variants.items()))
+    tasks = []
+    for value in values:
+        for seed in seeds:
+            config = dataclasses.replace(base, seed=int(seed), **{key: value})
+            tasks.append(SeedTask(config, str(out / "runs" / f"{key}_{value}" / f"seed_{seed:03d}")))
+    return tasks
+
+
+def batch_size_study(
+    base: LearnConfig,
+    out: str | os.PathLike,
+    *,
+    sizes: Sequence[int] = (10, 25, 50),
+    seeds: Sequence[int] = range(20),
+    executor: Executor | None = None,
+    on_result: Callable[[int, Any], None] | None = None,
+) -> dict[str, Any]:
+    """Final-policy juggling time over ``seeds`` at each batch size (the paper's Figure 2(a))."""
+    out = Path(out)
+    tasks = _seed_tasks(base, out, list(seeds), rollouts=list(sizes))
+    results = run_tasks(run_seed, tasks, executor, on_result)
+    by_size = {n: [r["final_mean_duration"] for r in results if r["rollouts"] == n] for n in sizes}
+    report = {
+        "config": base.to_dict(),
+        "sizes": list(sizes),
+        "seeds": list(seeds),
+        "final_mean_duration": {str(n): v for n, v in by_size.items()},
+        "full_duration_fraction": {
+            str(n): float(np.mean(np.asarray(v) >= base.max_duration)) for n, v in by_size.items()
+        },
+        "runs": results,
+    }
+    atomic_write_json(out / "batch_size.json", report)
+    figures.save(figures.batch_size_study(by_size, max_duration=base.max_duration), out / "batch_size.png")
+    return report
+
+
+def ablation_study(
+    base: LearnConfig,
+    out: str | os.PathLike,
+    *,
+    algorithms: Sequence[str] = ("ereps", "plain-ereps", "cma-es"),
+    seeds: Sequence[int] = range(5),
+    executor: Executor | None = None,
+    on_result: Callable[[int, Any], None] | None = None,
+) -> dict[str, Any]:
+    """eREPS vs plain eREPS vs CMA-ES on the same seeds and budget, with the per-episode KL."""
+    out = Path(out)
+    tasks = _seed_tasks(base, out, list(seeds), algorithm=list(algorithms))
+    results = run_tasks(run_seed, tasks, executor, on_result)
+    curves = {
+        a: np.array([r["episode_mean_return"] for r in results if r["algorithm"] == a]) for a in algorithms
+    }
+    kls = {a: np.array([r["kl"] for r in results if r["algorithm"] == a]) for a in algorithms}
+    report = {
+        "config": base.to_dict(),
+        "algorithms": list(algorithms),
+        "seeds": list(seeds),
+        "final_mean_duration": {
+            a: [r["final_mean_duration"] for r in results if r["algorithm"] == a] for a in algorithms
+        },
+        "median_kl": {a: np.nanmedian(k, axis=0).tolist() for a, k in kls.items()},
+        "runs": results,
+    }
+    atomic_write_json(out / "ablation.json", report)
+    figures.save(figures.ablation(curves, kls, epsilon=base.epsilon), out / "ablation.png")
+    return report
+
+
+# --------------------------------------------------------------------------------------------------
+# Endurance
+# --------------------------------------------------------------------------------------------------
+
+
+def endurance(
+    policy: JugglingPolicy,
+    out: str | os.PathLike | None = None,
+    *,
+    tries: int = 3,
+    max_duration: float = 33 * 60.0,
+    seed: int = 0,
+    nthread: int | None = None,
+) -> dict[str, Any]:
+    """The policy mean juggles until its first drop (up to ``max_duration`` s), ``tries`` times: durations, catches."""
+    from jugglelib import safety, sim
+
+    safety.check(policy)
+    result = sim.rollouts(
+        policy,
+        tries,
+        seed=np.random.default_rng(episode_seed(seed, 0, ENDURANCE_STREAM)),
+        noise=sim.NoiseModel(),
+        max_duration=max_duration,
+        nthread=nthread,
+    )
+    report = {
+        "policy": policy.name,
+        "tries": tries,
+        "max_duration": max_duration,
+        "durations": np.asarray(result.durations, dtype=float).tolist(),
+        "catches": np.asarray(result.catches).tolist(),
+        "reached_max": bool(np.any(np.asarray(result.durations) >= max_duration)),
+    }
+    if out is not None:
+        atomic_write_json(Path(out) / "endurance.json", report)
+    return report

@@ -1,0 +1,117 @@
+"""The paper's figures, drawn from results on disk (matplotlib, no pyplot state, written atomically).
+
+* :func:`learning_curve` -- return of every rollout per episode, mean and spread (the paper's Figure 3);
+* :func:`batch_size_study` -- final-policy juggling time over seeds per batch size (Figure 2(a));
+* :func:`evaluation` -- juggling time of repeated rollouts of two policies (Figure 2(b));
+* :func:`ablation` -- mean return and KL(pi_k || pi_{k+1}) per episode of several learners.
+
+Each ``draw_*``/plain function returns a :class:`matplotlib.figure.Figure`; ``save_*`` writes a PNG.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from jugglelib.io import atomic_write_bytes
+
+
+def save(fig: Figure, path: str | os.PathLike, dpi: int = 120) -> None:
+    """Write ``fig`` as a PNG atomically."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def learning_curve(returns: np.ndarray, *, max_duration: float | None = None, title: str = "") -> Figure:
+    """Every rollout's return (dots), the episode mean (line) and the 10-90 % band; returns (episodes, N) s."""
+    returns = np.asarray(returns, dtype=float)
+    episodes = np.arange(1, returns.shape[0] + 1)
+    fig = Figure(figsize=(6.4, 3.6))
+    ax = fig.add_subplot()
+    jitter = np.linspace(-0.25, 0.25, returns.shape[1]) if returns.shape[1] > 1 else np.zeros(1)
+    ax.scatter(
+        (episodes[:, None] + jitter[None, :]).ravel(),
+        returns.ravel(),
+        s=6,
+        alpha=0.4,
+        color="tab:blue",
+        label="rollouts",
+    )
+    ax.plot(episodes, returns.mean(axis=1), color="tab:red", lw=2, label="episode mean")
+    low, high = np.percentile(returns, [10, 90], axis=1)
+    ax.fill_between(episodes, low, high, color="tab:red", alpha=0.15, label="10-90 %")
+    if max_duration is not None:
+        ax.axhline(max_duration, color="0.5", ls=":", lw=1)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("juggling duration [s]")
+    ax.set_title(title or "learning curve")
+    ax.legend(loc="upper left", fontsize=8)
+    return fig
+
+
+def save_learning_curve(returns: np.ndarray, path: str | os.PathLike, **kwargs) -> None:
+    save(learning_curve(returns, **kwargs), path)
+
+
+def batch_size_study(results: Mapping[int, Sequence[float]], *, max_duration: float | None = None) -> Figure:
+    """Box plot of final-policy juggling time per batch size N (seconds per seed)."""
+    sizes = sorted(results)
+    fig = Figure(figsize=(5.0, 3.6))
+    ax = fig.add_subplot()
+    data = [np.asarray(results[n], dtype=float) for n in sizes]
+    ax.boxplot(data, tick_labels=[str(n) for n in sizes], showmeans=True)
+    for i, values in enumerate(data, start=1):
+        ax.scatter(np.full(values.shape, i) + np.linspace(-0.15, 0.15, len(values)), values, s=8, alpha=0.5)
+    if max_duration is not None:
+        ax.axhline(max_duration, color="0.5", ls=":", lw=1)
+    ax.set_xlabel("rollouts per episode N")
+    ax.set_ylabel("final policy juggling time [s]")
+    ax.set_title(f"batch-size study ({min(len(d) for d in data)} seeds per N)")
+    return fig
+
+
+def evaluation(durations: Mapping[str, Sequence[float]], *, max_duration: float | None = None) -> Figure:
+    """Juggling time of each rollout of each named policy, with its mean (the paper's Figure 2(b))."""
+    fig = Figure(figsize=(5.0, 3.6))
+    ax = fig.add_subplot()
+    for i, (name, values) in enumerate(durations.items()):
+        values = np.asarray(values, dtype=float)
+        ax.scatter(np.full(values.shape, i) + np.linspace(-0.2, 0.2, len(values)), values, s=10, alpha=0.6)
+        ax.plot([i - 0.3, i + 0.3], [values.mean()] * 2, color="k", lw=2)
+        ax.annotate(f"{values.mean():.1f} s", (i + 0.32, values.mean()), va="center", fontsize=8)
+    if max_duration is not None:
+        ax.axhline(max_duration, color="0.5", ls=":", lw=1)
+    ax.set_xticks(range(len(durations)), list(durations))
+    ax.set_ylabel("juggling duration [s]")
+    ax.set_title("evaluation of the policy mean")
+    return fig
+
+
+def ablation(
+    curves: Mapping[str, np.ndarray], kls: Mapping[str, np.ndarray], *, epsilon: float | None = None
+) -> Figure:
+    """Mean return per episode (left; curves[name] is (seeds, episodes)) and KL(pi_k || pi_{k+1}) (right)."""
+    fig = Figure(figsize=(9.0, 3.6))
+    left, right = fig.subplots(1, 2)
+    for name, values in curves.items():
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        episodes = np.arange(1, values.shape[1] + 1)
+        left.plot(episodes, values.mean(axis=0), label=name)
+        left.fill_between(episodes, values.min(axis=0), values.max(axis=0), alpha=0.15)
+    for name, values in kls.items():
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        right.semilogy(np.arange(1, values.shape[1] + 1), np.median(values, axis=0), label=name)
+    if epsilon is not None:
+        right.axhline(epsilon, color="k", ls="--", lw=1, label="epsilon")
+    left.set_xlabel("episode")
+    left.set_ylabel("mean return [s]")
+    left.legend(fontsize=8)
+    right.set_xlabel("episode")
+    right.set_ylabel("KL(pi_k || pi_k+1) [nats], median over seeds")
+    right.legend(fontsize=8)
+    return fig

@@ -1,0 +1,151 @@
+"""The learning protocol: run folder, resume equals uninterrupted, unsafe samples, and the CLI's errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jugglelib.learning import ConfigError, LearnConfig, RunFolder, evaluate_thetas, learn
+from jugglelib.policy import JugglingPolicy
+
+ROOT = Path(__file__).parents[1]
+EXPERT = str(ROOT / "data" / "policies" / "expert.json")
+SMALL = LearnConfig(policy=EXPERT, episodes=3, rollouts=6, max_duration=2.0, seed=4, nthread=1)
+
+
+def learner_state(out: Path, episode: int) -> dict:
+    return json.loads(RunFolder(out).learner_file(episode).read_text())
+
+
+def test_run_folder_holds_config_rollouts_states_policy_and_figure(tmp_path):
+    result = learn(SMALL, tmp_path / "run")
+    run = tmp_path / "run"
+    assert json.loads((run / "config.json").read_text()) == SMALL.to_dict()
+    for k in range(SMALL.episodes):
+        with np.load(RunFolder(run).episode_file(k)) as data:
+            assert data["thetas"].shape == (6, 21) and data["returns"].shape == (6,)
+            assert np.all((data["returns"] >= 0) & (data["returns"] <= SMALL.max_duration))
+    final = JugglingPolicy.load(run / "final_policy.json")
+    np.testing.assert_array_equal(final.mean, result.mean)
+    np.testing.assert_array_equal(final.to_vector(), result.mean)
+    assert (run / "figures" / "learning_curve.png").stat().st_size > 1000
+    assert result.returns.shape == (3, 6)
+
+
+def test_resume_after_interruption_equals_uninterrupted_run(tmp_path):
+    whole = learn(SMALL, tmp_path / "whole", figures=False)
+
+    def interrupt_after_first(k, returns):
+        if k == 0:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        learn(SMALL, tmp_path / "part", on_episode=interrupt_after_first, figures=False)
+    assert RunFolder(tmp_path / "part").completed_episodes() == 1
+    resumed = learn(SMALL, tmp_path / "part", resume=True, figures=False)
+    np.testing.assert_array_equal(resumed.mean, whole.mean)
+    np.testing.assert_array_equal(resumed.cov, whole.cov)
+    np.testing.assert_array_equal(resumed.returns, whole.returns)
+    assert learner_state(tmp_path / "part", 2) == learner_state(tmp_path / "whole", 2)
+
+
+@pytest.mark.slow
+def test_killed_cli_run_resumes_to_the_same_result(tmp_path):
+    args = [sys.executable, "-m", "jugglelib", "learn", "--policy", EXPERT, "--episodes", "20", "--rollouts", "6",
+            "--max-duration", "2", "--seed", "9", "--threads", "1", "--no-progress"]
+    subprocess.run(args + ["--out", str(tmp_path / "whole")], check=True, cwd=ROOT, capture_output=True)
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(args + ["--out", str(run)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not RunFolder(run).learner_file(1).exists():
+        assert proc.poll() is None, "the run ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.001)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert RunFolder(run).completed_episodes() < 20
+    subprocess.run([sys.executable, "-m", "jugglelib", "learn", "--out", str(run), "--resume", "--no-progress"],
+                   check=True, cwd=ROOT, capture_output=True)
+    assert learner_state(run, 19) == learner_state(tmp_path / "whole", 19)
+    a = JugglingPolicy.load(run / "final_policy.json")
+    b = JugglingPolicy.load(tmp_path / "whole" / "final_policy.json")
+    np.testing.assert_array_equal(a.cov, b.cov)
+
+
+def test_the_thread_count_does_not_change_the_result(tmp_path):
+    one = learn(LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 2, "nthread": 1}), tmp_path / "a", figures=False)
+    two = learn(LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 2, "nthread": 2}), tmp_path / "b", figures=False)
+    np.testing.assert_array_equal(one.returns, two.returns)
+    np.testing.assert_array_equal(one.mean, two.mean)
+
+
+def test_unsafe_samples_score_zero_without_simulation():
+    expert = JugglingPolicy.load(EXPERT)
+    thetas = np.tile(expert.to_vector(), (3, 1))
+    thetas[1, expert.parameter_names.index("cycle.duration.catch_to_throw [s]")] = 0.03  # too fast
+    thetas[2, expert.parameter_names.index("cycle.duration.catch_to_throw [s]")] = -1.0  # malformed
+    evaluation = evaluate_thetas(expert, thetas, seed=0, max_duration=1.0)
+    assert evaluation.safe.tolist() == [True, False, False]
+    assert evaluation.durations[1] == evaluation.durations[2] == 0.0
+    assert "catch_2->throw_2" in evaluation.reasons[1] and "must be > 0 s" in evaluation.reasons[2]
+    assert evaluation.durations[0] > 0
+
+
+def test_an_existing_run_is_never_overwritten(tmp_path):
+    learn(LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 1}), tmp_path / "run", figures=False)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        learn(SMALL, tmp_path / "run")
+    with pytest.raises(ConfigError, match="differs"):
+        learn(LearnConfig.from_dict(SMALL.to_dict() | {"seed": 5}), tmp_path / "run", resume=True)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"episodes": 0}, "episodes must be an integer >= 1, got 0"),
+        ({"rollouts": 1}, "rollouts must be an integer >= 2, got 1"),
+        ({"epsilon": -2.0}, "epsilon must be a finite number > 0, got -2.0"),
+        ({"max_duration": float("nan")}, "max_duration must be a finite number > 0"),
+        ({"algorithm": "ppo"}, "algorithm must be one of"),
+        ({"seed": -1}, "seed must be an integer >= 0"),
+    ],
+)
+def test_bad_settings_are_refused(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        LearnConfig.from_dict(SMALL.to_dict() | changes)
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "jugglelib", *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["learn", "--policy", "missing.json"], "no such policy file: missing.json"),
+        (["learn", "--rollouts", "-3"], "expected an integer >= 1, got -3"),
+        (["learn", "--epsilon", "inf"], "expected a finite number > 0"),
+        (["learn", "--resume"], "--resume needs --out DIR"),
+        (["evaluate", "missing.json"], "no such policy file"),
+        (["sweep", "--scheduler", "tcp://127.0.0.1:1", "--seeds", "1", "--episodes", "1", "--no-progress"], "cannot reach the Dask scheduler"),
+    ],
+)
+def test_cli_bad_arguments_give_a_message_and_nonzero_exit_not_a_traceback(args, message):
+    result = cli(*args)
+    assert result.returncode != 0
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_cli_learn_writes_json(tmp_path):
+    result = cli("learn", "--episodes", "2", "--rollouts", "4", "--max-duration", "1", "--out", str(tmp_path / "r"),
+                 "--json", str(tmp_path / "r.json"), "--no-progress")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert len(report["episode_mean_return"]) == 2 and Path(report["final_policy"]).exists()
