@@ -14,8 +14,17 @@ from pathlib import Path
 from jugglelib.io import atomic_write_json
 from jugglelib.learning import ALGORITHMS, LearnConfig
 
-DEFAULT_POLICY = "data/policies/expert.json"
-RESULTS = Path("data/results")
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def _data(relative: str) -> Path:
+    """``data/<relative>`` of the working folder when it has one, else of the jugglelib checkout."""
+    local = Path("data") / relative
+    return local if local.exists() or not (REPOSITORY / "data").is_dir() else REPOSITORY / "data" / relative
+
+
+DEFAULT_POLICY = str(_data("policies/expert.json"))
+RESULTS = _data("results")
 
 
 def _positive_int(text: str) -> int:
@@ -55,25 +64,56 @@ def _existing_file(text: str) -> str:
 
 
 def _add_protocol_options(parser: argparse.ArgumentParser, *, rollouts: int = 25) -> None:
-    parser.add_argument("--policy", type=_existing_file, default=DEFAULT_POLICY, help="start policy with a Gaussian (default: %(default)s)")
-    parser.add_argument("--episodes", type=_positive_int, default=20, help="eREPS updates (default: %(default)s)")
-    parser.add_argument("--rollouts", type=_positive_int, default=rollouts, help="rollouts per episode N (default: %(default)s)")
-    parser.add_argument("--epsilon", type=_positive_float, default=2.0, help="KL bound in nats (default: %(default)s)")
-    parser.add_argument("--max-duration", type=_positive_float, default=10.0, help="s, a rollout stops after this much juggling (default: %(default)s)")
-    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="ereps", help="learner (default: %(default)s)")
-    parser.add_argument("--no-noise", action="store_true", help="deterministic simulation (default: the documented environment noise)")
+    parser.add_argument(
+        "--policy",
+        type=_existing_file,
+        default=DEFAULT_POLICY,
+        help="start policy with a Gaussian (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--episodes", type=_positive_int, default=20, help="eREPS updates (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--rollouts",
+        type=_positive_int,
+        default=rollouts,
+        help="rollouts per episode N (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--epsilon", type=_positive_float, default=2.0, help="KL bound in nats (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--max-duration",
+        type=_positive_float,
+        default=10.0,
+        help="s, a rollout stops after this much juggling (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--algorithm", choices=sorted(ALGORITHMS), default="ereps", help="learner (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--no-noise",
+        action="store_true",
+        help="deterministic simulation (default: the documented environment noise)",
+    )
 
 
 def _add_executor_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("where the seeds run (default: a process pool with one worker per core)")
+    group = parser.add_argument_group(
+        "where the seeds run (default: a process pool with one worker per core)"
+    )
     group.add_argument("--workers", type=_positive_int, default=None, help="number of worker processes")
     group.add_argument("--dask", action="store_true", help="run on a local Dask cluster of --workers workers")
-    group.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786", help="run on an existing Dask cluster")
+    group.add_argument(
+        "--scheduler", default=None, metavar="tcp://HOST:8786", help="run on an existing Dask cluster"
+    )
     group.add_argument("--serial", action="store_true", help="run every seed in this process")
 
 
 def _add_json(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the machine-readable results here")
+    parser.add_argument(
+        "--json", type=Path, default=None, metavar="PATH", help="also write the machine-readable results here"
+    )
 
 
 def _config(args: argparse.Namespace, seed: int | None = None) -> LearnConfig:
@@ -98,7 +138,9 @@ def _write_json(args: argparse.Namespace, report: dict) -> None:
 def _progress(total: int, desc: str, enabled: bool):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="ep" if desc == "learn" else "run", disable=not enabled, file=sys.stderr)
+    return tqdm(
+        total=total, desc=desc, unit="ep" if desc == "learn" else "run", disable=not enabled, file=sys.stderr
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -113,10 +155,14 @@ def _learn(args: argparse.Namespace) -> int:
         if args.out is None:
             raise ValueError("--resume needs --out DIR, the run folder to continue")
         stored = RunFolder(args.out).read_config()
-        config = stored if args.threads is None else LearnConfig.from_dict(stored.to_dict() | {"nthread": args.threads})
+        config = (
+            stored
+            if args.threads is None
+            else LearnConfig.from_dict(stored.to_dict() | {"nthread": args.threads})
+        )
     else:
         config = _config(args)
-    out = args.out or RESULTS.parent / "runs" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = args.out or _data("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     done = RunFolder(out).completed_episodes() if args.resume else 0
     with _progress(config.episodes, "learn", not args.no_progress) as bar:
         bar.update(done)
@@ -135,7 +181,9 @@ def _learn(args: argparse.Namespace) -> int:
     }
     _write_json(args, report)
     print(f"run folder: {result.out}")
-    print(f"final episode: mean return {result.returns[-1].mean():.2f} s, best {result.returns[-1].max():.2f} s")
+    print(
+        f"final episode: mean return {result.returns[-1].mean():.2f} s, best {result.returns[-1].max():.2f} s"
+    )
     return 0
 
 
@@ -151,10 +199,24 @@ def _add_learn(subparsers) -> None:
         ),
     )
     _add_protocol_options(parser)
-    parser.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the learner and of the noise (default: %(default)s)")
-    parser.add_argument("--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)")
-    parser.add_argument("--out", type=Path, default=None, help="run folder (default: a new timestamped folder under data/runs/)")
-    parser.add_argument("--resume", action="store_true", help="continue the interrupted run in --out with its stored settings")
+    parser.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        default=0,
+        help="seed of the learner and of the noise (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default: a new timestamped folder under data/runs/)",
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the interrupted run in --out with its stored settings"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_json(parser)
     parser.set_defaults(handler=_learn)
@@ -193,13 +255,26 @@ def _add_evaluate(subparsers) -> None:
         help="roll out policy means repeatedly (the paper's Figure 2(b))",
         description="Roll out each policy's pattern (its mean) ROLLOUTS times under noise, with the same seeds for every policy.",
     )
-    parser.add_argument("policies", nargs="+", type=_existing_file, metavar="POLICY", help="policy JSON files")
-    parser.add_argument("--rollouts", type=_positive_int, default=30, help="rollouts per policy (default: %(default)s)")
-    parser.add_argument("--max-duration", type=_positive_float, default=120.0, help="s, cap of each rollout (default: %(default)s)")
+    parser.add_argument(
+        "policies", nargs="+", type=_existing_file, metavar="POLICY", help="policy JSON files"
+    )
+    parser.add_argument(
+        "--rollouts", type=_positive_int, default=30, help="rollouts per policy (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--max-duration",
+        type=_positive_float,
+        default=120.0,
+        help="s, cap of each rollout (default: %(default)s)",
+    )
     parser.add_argument("--seed", type=_non_negative_int, default=0, help="noise seed (default: %(default)s)")
-    parser.add_argument("--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)")
+    parser.add_argument(
+        "--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)"
+    )
     parser.add_argument("--no-noise", action="store_true", help="deterministic simulation")
-    parser.add_argument("--out", type=Path, default=None, help="folder for evaluation.json and evaluation.png")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="folder for evaluation.json and evaluation.png"
+    )
     _add_json(parser)
     parser.set_defaults(handler=_evaluate)
 
@@ -209,7 +284,12 @@ def _endurance(args: argparse.Namespace) -> int:
     from jugglelib.policy import JugglingPolicy
 
     report = endurance(
-        JugglingPolicy.load(args.policy), args.out, tries=args.tries, max_duration=args.max_duration, seed=args.seed, nthread=args.threads
+        JugglingPolicy.load(args.policy),
+        args.out,
+        tries=args.tries,
+        max_duration=args.max_duration,
+        seed=args.seed,
+        nthread=args.threads,
     )
     _write_json(args, report)
     for i, (duration, catches) in enumerate(zip(report["durations"], report["catches"], strict=True)):
@@ -218,12 +298,20 @@ def _endurance(args: argparse.Namespace) -> int:
 
 
 def _add_endurance(subparsers) -> None:
-    parser = subparsers.add_parser("endurance", help="juggle the policy mean until the first drop (up to 33 simulated minutes)")
+    parser = subparsers.add_parser(
+        "endurance", help="juggle the policy mean until the first drop (up to 33 simulated minutes)"
+    )
     parser.add_argument("policy", type=_existing_file, metavar="POLICY")
-    parser.add_argument("--tries", type=_positive_int, default=3, help="independent tries (default: %(default)s)")
-    parser.add_argument("--max-duration", type=_positive_float, default=33 * 60.0, help="s (default: %(default)s = 33 min)")
+    parser.add_argument(
+        "--tries", type=_positive_int, default=3, help="independent tries (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--max-duration", type=_positive_float, default=33 * 60.0, help="s (default: %(default)s = 33 min)"
+    )
     parser.add_argument("--seed", type=_non_negative_int, default=0, help="noise seed (default: %(default)s)")
-    parser.add_argument("--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)")
+    parser.add_argument(
+        "--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)"
+    )
     parser.add_argument("--out", type=Path, default=None, help="folder for endurance.json")
     _add_json(parser)
     parser.set_defaults(handler=_endurance)
@@ -259,7 +347,9 @@ def _sweep(args: argparse.Namespace) -> int:
     _write_json(args, report)
     for n in args.sizes:
         values = report["final_mean_duration"][str(n)]
-        print(f"N = {n}: final policy mean {sum(values) / len(values):.2f} s; {100 * report['full_duration_fraction'][str(n)]:.0f}% of seeds juggle the full {args.max_duration:.0f} s")
+        print(
+            f"N = {n}: final policy mean {sum(values) / len(values):.2f} s; {100 * report['full_duration_fraction'][str(n)]:.0f}% of seeds juggle the full {args.max_duration:.0f} s"
+        )
     return 0
 
 
@@ -269,10 +359,25 @@ def _add_sweep(subparsers) -> None:
         help="batch-size study: final-policy juggling time over seeds at N = 10, 25, 50 (the paper's Figure 2(a))",
     )
     _add_protocol_options(parser)
-    parser.add_argument("--sizes", type=_positive_int, nargs="+", default=[10, 25, 50], help="rollouts per episode to compare (default: 10 25 50)")
-    parser.add_argument("--seeds", type=_positive_int, default=20, help="seeds per batch size (default: %(default)s)")
-    parser.add_argument("--first-seed", type=_non_negative_int, default=0, help="first seed (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "batch_size", help="results folder (default: %(default)s); finished seeds are reused")
+    parser.add_argument(
+        "--sizes",
+        type=_positive_int,
+        nargs="+",
+        default=[10, 25, 50],
+        help="rollouts per episode to compare (default: 10 25 50)",
+    )
+    parser.add_argument(
+        "--seeds", type=_positive_int, default=20, help="seeds per batch size (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--first-seed", type=_non_negative_int, default=0, help="first seed (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=RESULTS / "batch_size",
+        help="results folder (default: %(default)s); finished seeds are reused",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_executor_options(parser)
     _add_json(parser)
@@ -287,27 +392,76 @@ def _ablation(args: argparse.Namespace) -> int:
     for name in args.algorithms:
         values = report["final_mean_duration"][name]
         kl = report["median_kl"][name]
-        print(f"{name}: final policy mean {sum(values) / len(values):.2f} s; median KL per episode up to {max(kl):.3g} nats")
+        print(
+            f"{name}: final policy mean {sum(values) / len(values):.2f} s; median KL per episode up to {max(kl):.3g} nats"
+        )
     return 0
 
 
 def _add_ablation(subparsers) -> None:
-    parser = subparsers.add_parser("ablation", help="eREPS vs plain eREPS vs CMA-ES on the same seeds and budget, with the per-episode KL")
+    parser = subparsers.add_parser(
+        "ablation",
+        help="eREPS vs plain eREPS vs CMA-ES on the same seeds and budget, with the per-episode KL",
+    )
     _add_protocol_options(parser)
-    parser.add_argument("--algorithms", nargs="+", choices=sorted(ALGORITHMS), default=["ereps", "plain-ereps", "cma-es"], help="learners to compare")
-    parser.add_argument("--seeds", type=_positive_int, default=5, help="seeds per learner (default: %(default)s)")
-    parser.add_argument("--first-seed", type=_non_negative_int, default=0, help="first seed (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "ablation", help="results folder (default: %(default)s)")
+    parser.add_argument(
+        "--algorithms",
+        nargs="+",
+        choices=sorted(ALGORITHMS),
+        default=["ereps", "plain-ereps", "cma-es"],
+        help="learners to compare",
+    )
+    parser.add_argument(
+        "--seeds", type=_positive_int, default=5, help="seeds per learner (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--first-seed", type=_non_negative_int, default=0, help="first seed (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=RESULTS / "ablation", help="results folder (default: %(default)s)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_executor_options(parser)
     _add_json(parser)
     parser.set_defaults(handler=_ablation)
 
 
+README_START = "<!-- results:start -->"
+README_END = "<!-- results:end -->"
+
+
+def _report(args: argparse.Namespace) -> int:
+    from jugglelib.experiments import results_table
+    from jugglelib.io import atomic_write_text
+
+    table = results_table(args.results)
+    print(table, end="")
+    if args.readme is not None:
+        text = args.readme.read_text()
+        if README_START not in text or README_END not in text:
+            raise ValueError(f"{args.readme} has no {README_START} ... {README_END} section to fill")
+        head, rest = text.split(README_START, 1)
+        _, tail = rest.split(README_END, 1)
+        atomic_write_text(args.readme, f"{head}{README_START}\n{table}{README_END}{tail}")
+    return 0
+
+
+def _add_report(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "report", help="the results table (paper vs this simulation) from data/results/"
+    )
+    parser.add_argument("--results", type=Path, default=RESULTS, help="results folder (default: %(default)s)")
+    parser.add_argument(
+        "--readme", type=Path, default=None, help="replace the results section of this README"
+    )
+    parser.set_defaults(handler=_report)
+
+
 def add_parser(subparsers) -> None:
-    """Register learn, evaluate, sweep, endurance and ablation."""
+    """Register learn, evaluate, sweep, endurance, ablation and report."""
     _add_learn(subparsers)
     _add_evaluate(subparsers)
     _add_sweep(subparsers)
     _add_endurance(subparsers)
     _add_ablation(subparsers)
+    _add_report(subparsers)

@@ -235,3 +235,95 @@ def endurance(
     if out is not None:
         atomic_write_json(Path(out) / "endurance.json", report)
     return report
+
+
+# --------------------------------------------------------------------------------------------------
+# The results table: paper vs this simulation, generated from data/results/
+# --------------------------------------------------------------------------------------------------
+
+PAPER = {
+    "learning": "consistent 10 s juggling from episode 10; all 25 samples juggle 10 s at episode 20 (real robot)",
+    "evaluation": "learned 106.82 s vs hand-tuned 66.52 s (mean of 30 rollouts capped at 120 s, real robot)",
+    "endurance": "33 min, about 4500 catches (second try; 15 min on the first)",
+    "batch_size": "60 seeds at N = 10, 25, 50: N = 25 converged most often (simulation)",
+    "ablation": "argued in words: without the bound on the M-step the KL between policies exceeds epsilon",
+}
+
+
+def _load(path: Path) -> dict | None:
+    import json
+
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def results_table(results: str | os.PathLike) -> str:
+    """Markdown table of the paper's claims next to the figures in ``results`` (missing studies are marked)."""
+    results = Path(results)
+    rows = []
+    batch = _load(results / "batch_size" / "batch_size.json")
+    if batch is not None:
+        full = batch["full_duration_fraction"]
+        means = {n: float(np.mean(v)) for n, v in batch["final_mean_duration"].items()}
+        seeds = len(batch["seeds"])
+        if "25" in full:
+            rows.append(
+                (
+                    "learning (N = 25, 20 episodes)",
+                    PAPER["learning"],
+                    f"final mean juggles the full {batch['config']['max_duration']:.0f} s in {100 * full['25']:.0f}% of {seeds} seeds (goal: 90%)",
+                )
+            )
+        rows.append(
+            (
+                "batch-size study",
+                PAPER["batch_size"],
+                "; ".join(f"N = {n}: mean {m:.2f} s, {100 * full[n]:.0f}% full" for n, m in means.items())
+                + f" ({seeds} seeds each)",
+            )
+        )
+    else:
+        rows.append(
+            ("learning / batch-size study", PAPER["learning"], "not run yet: `python -m jugglelib sweep`")
+        )
+    evaluation = _load(results / "evaluation" / "evaluation.json")
+    if evaluation is not None:
+        parts = [f"{name} {r['mean_duration']:.2f} s" for name, r in evaluation["policies"].items()]
+        any_result = next(iter(evaluation["policies"].values()))
+        rows.append(
+            (
+                "evaluation",
+                PAPER["evaluation"],
+                " vs ".join(parts)
+                + f" (mean of {any_result['rollouts']} rollouts capped at {any_result['max_duration']:.0f} s)",
+            )
+        )
+    else:
+        rows.append(("evaluation", PAPER["evaluation"], "not run yet: `python -m jugglelib evaluate`"))
+    endurance_report = _load(results / "endurance" / "endurance.json")
+    if endurance_report is not None:
+        tries = ", ".join(
+            f"{d / 60:.1f} min / {c} catches"
+            for d, c in zip(endurance_report["durations"], endurance_report["catches"], strict=True)
+        )
+        rows.append(("endurance", PAPER["endurance"], f"{endurance_report['tries']} tries: {tries}"))
+    else:
+        rows.append(("endurance", PAPER["endurance"], "not run yet: `python -m jugglelib endurance`"))
+    ablation = _load(results / "ablation" / "ablation.json")
+    if ablation is not None:
+        parts = [
+            f"{a}: final mean {np.mean(ablation['final_mean_duration'][a]):.2f} s, median KL up to {np.nanmax(ablation['median_kl'][a]):.3g} nats"
+            for a in ablation["algorithms"]
+        ]
+        rows.append(
+            (
+                "ablation",
+                PAPER["ablation"],
+                "; ".join(parts)
+                + f" ({len(ablation['seeds'])} seeds, epsilon {ablation['config']['epsilon']})",
+            )
+        )
+    else:
+        rows.append(("ablation", PAPER["ablation"], "not run yet: `python -m jugglelib ablation`"))
+    lines = ["| claim | paper | this simulation |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(lines) + "\n"

@@ -182,8 +182,10 @@ def make_learner(config: LearnConfig, start: JugglingPolicy) -> AskTellLearner:
     if start.mean is None:
         raise ConfigError(f"policy {config.policy} has no Gaussian (mean and cov) to start learning from")
     learner_seed = np.random.SeedSequence([config.seed, 0])
-    cls = ALGORITHMS[config.algorithm]
-    return cls(start.mean, start.cov, epsilon=config.epsilon, seed=np.random.default_rng(learner_seed))
+    rng = np.random.default_rng(learner_seed)
+    if config.algorithm == "cma-es":  # CMA-ES has no KL bound; its population is the episode's rollouts
+        return CMAES(start.mean, start.cov, popsize=config.rollouts, seed=rng)
+    return ALGORITHMS[config.algorithm](start.mean, start.cov, epsilon=config.epsilon, seed=rng)
 
 
 @dataclass(frozen=True)
