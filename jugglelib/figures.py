@@ -79,7 +79,7 @@ def evaluation(durations: Mapping[str, Sequence[float]], *, max_duration: float 
     """Juggling time of each rollout of each named policy, with its mean (the paper's Figure 2(b))."""
     fig = Figure(figsize=(5.0, 3.6))
     ax = fig.add_subplot()
-    for i, (name, values) in enumerate(durations.items()):
+    for i, values in enumerate(durations.values()):
         values = np.asarray(values, dtype=float)
         ax.scatter(np.full(values.shape, i) + np.linspace(-0.2, 0.2, len(values)), values, s=10, alpha=0.6)
         ax.plot([i - 0.3, i + 0.3], [values.mean()] * 2, color="k", lw=2)

@@ -57,11 +57,30 @@ def test_resume_after_interruption_equals_uninterrupted_run(tmp_path):
 
 @pytest.mark.slow
 def test_killed_cli_run_resumes_to_the_same_result(tmp_path):
-    args = [sys.executable, "-m", "jugglelib", "learn", "--policy", EXPERT, "--episodes", "20", "--rollouts", "6",
-            "--max-duration", "2", "--seed", "9", "--threads", "1", "--no-progress"]
+    args = [
+        sys.executable,
+        "-m",
+        "jugglelib",
+        "learn",
+        "--policy",
+        EXPERT,
+        "--episodes",
+        "20",
+        "--rollouts",
+        "6",
+        "--max-duration",
+        "2",
+        "--seed",
+        "9",
+        "--threads",
+        "1",
+        "--no-progress",
+    ]
     subprocess.run(args + ["--out", str(tmp_path / "whole")], check=True, cwd=ROOT, capture_output=True)
     run = tmp_path / "killed"
-    proc = subprocess.Popen(args + ["--out", str(run)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        args + ["--out", str(run)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.monotonic() + 120
     while not RunFolder(run).learner_file(1).exists():
         assert proc.poll() is None, "the run ended before it could be killed"
@@ -70,8 +89,12 @@ def test_killed_cli_run_resumes_to_the_same_result(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert RunFolder(run).completed_episodes() < 20
-    subprocess.run([sys.executable, "-m", "jugglelib", "learn", "--out", str(run), "--resume", "--no-progress"],
-                   check=True, cwd=ROOT, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "jugglelib", "learn", "--out", str(run), "--resume", "--no-progress"],
+        check=True,
+        cwd=ROOT,
+        capture_output=True,
+    )
     assert learner_state(run, 19) == learner_state(tmp_path / "whole", 19)
     a = JugglingPolicy.load(run / "final_policy.json")
     b = JugglingPolicy.load(tmp_path / "whole" / "final_policy.json")
@@ -79,8 +102,12 @@ def test_killed_cli_run_resumes_to_the_same_result(tmp_path):
 
 
 def test_the_thread_count_does_not_change_the_result(tmp_path):
-    one = learn(LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 2, "nthread": 1}), tmp_path / "a", figures=False)
-    two = learn(LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 2, "nthread": 2}), tmp_path / "b", figures=False)
+    one = learn(
+        LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 2, "nthread": 1}), tmp_path / "a", figures=False
+    )
+    two = learn(
+        LearnConfig.from_dict(SMALL.to_dict() | {"episodes": 2, "nthread": 2}), tmp_path / "b", figures=False
+    )
     np.testing.assert_array_equal(one.returns, two.returns)
     np.testing.assert_array_equal(one.mean, two.mean)
 
@@ -122,7 +149,9 @@ def test_bad_settings_are_refused(changes, match):
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "jugglelib", *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "jugglelib", *args], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.mark.parametrize(
@@ -133,7 +162,10 @@ def cli(*args):
         (["learn", "--epsilon", "inf"], "expected a finite number > 0"),
         (["learn", "--resume"], "--resume needs --out DIR"),
         (["evaluate", "missing.json"], "no such policy file"),
-        (["sweep", "--scheduler", "tcp://127.0.0.1:1", "--seeds", "1", "--episodes", "1", "--no-progress"], "cannot reach the Dask scheduler"),
+        (
+            ["sweep", "--scheduler", "tcp://127.0.0.1:1", "--seeds", "1", "--episodes", "1", "--no-progress"],
+            "cannot reach the Dask scheduler",
+        ),
     ],
 )
 def test_cli_bad_arguments_give_a_message_and_nonzero_exit_not_a_traceback(args, message):
@@ -144,8 +176,20 @@ def test_cli_bad_arguments_give_a_message_and_nonzero_exit_not_a_traceback(args,
 
 
 def test_cli_learn_writes_json(tmp_path):
-    result = cli("learn", "--episodes", "2", "--rollouts", "4", "--max-duration", "1", "--out", str(tmp_path / "r"),
-                 "--json", str(tmp_path / "r.json"), "--no-progress")
+    result = cli(
+        "learn",
+        "--episodes",
+        "2",
+        "--rollouts",
+        "4",
+        "--max-duration",
+        "1",
+        "--out",
+        str(tmp_path / "r"),
+        "--json",
+        str(tmp_path / "r.json"),
+        "--no-progress",
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "r.json").read_text())
     assert len(report["episode_mean_return"]) == 2 and Path(report["final_policy"]).exists()
