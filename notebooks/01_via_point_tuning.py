@@ -1,0 +1,123 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.6
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Tuning the via points by hand
+#
+# Learning starts from a pattern a person sets up: no human can demonstrate an 8 g juggling movement
+# by moving the arm, so the paper initialises the policy with **interpretable via points tuned by hand**.
+# This notebook is where that is done.
+#
+# A pattern (`jugglelib.policy`) is
+#
+# * the **start pose**, fixed by the setup: ball 1 resting in the funnel, held still for 0.1 s while ball 2
+#   falls from the launcher;
+# * the **entry stroke**: three via points that bring the arm from rest into the rhythm ("the hardest part
+#   of the manual parameter tuning", as the paper says);
+# * the **cycle** of four via points, repeated: throw 1, catch 2, throw 2, catch 1.
+#
+# Each via point is a joint position (and velocity), and each segment between two has a duration; cubic
+# Hermite splines join them. In the paper's **reduced view** (21 numbers) the velocities at the via points
+# are 0, shoulder roll stays at 0, and the cycle is mirror-symmetric: throw 2 and catch 1 are throw 1 and
+# catch 2 with the shoulder yaw negated, and both halves of the cycle take equal times. The panel keeps that
+# symmetry while you edit (move throw 1 and throw 2 follows); switch "edit" to *full (64)* to break it.
+#
+# What the panel shows after every change:
+#
+# * the 3D view: the arm at the selected via point (the ball the funnel holds there on the ball seat), the
+#   via points and the end-effector path of the whole pattern (stroke and one cycle, in green);
+# * q, qd, qdd of every joint over the stroke and two cycles, with the joint range, velocity and
+#   acceleration limits as red bands; a red x marks each violation;
+# * the safety report in words (`jugglelib.safety.check`: exact extrema of every spline segment). Sliders in
+#   red hold a value outside its limit, orange ones belong to a violated segment. An unsafe pattern is never
+#   simulated: the Simulate button is blocked until the report is clean.
+#
+# **Simulate** runs a few noisy MuJoCo rollouts (`jugglelib.sim.rollouts`: launcher, seating and torque
+# noise), reports the juggling time and catches of each, and plays the first as an animation (pick another
+# under "replay"). **Save** writes the pattern to `data/policies/` in the same JSON format as everywhere else
+# (it refuses to replace a file unless "overwrite" is ticked); **Load** reads one back, and a malformed file
+# is reported in the panel without changing anything.
+
+# %%
+from pathlib import Path
+
+from jugglelib.notebook import choose
+from jugglelib.tuning import TuningPanel
+
+POLICIES = Path.cwd().parent / "data" / "policies"
+
+# %% [markdown]
+# The panel starts from the rudimentary expert initialisation (`expert.json`): the public pattern of the
+# setup sheet, mirror-symmetric with zero via-point velocities. It starts a meshcat server for the 3D view;
+# the view is embedded below the controls (it also opens in a browser tab at `panel.scene.url`).
+
+# %%
+panel = TuningPanel.from_file(
+    POLICIES / "expert.json",
+    policy_dir=POLICIES,
+    n_rollouts=choose(5, 2),
+    max_duration=choose(10.0, 2.0),
+)
+panel
+
+# %% [markdown]
+# ## What an unsafe edit looks like
+#
+# The same edits can be made in code (`panel.edit(name, value)`, names as in
+# `jugglelib.policy.FULL_PARAMETER_NAMES`). Raising the shoulder pitch of throw 1 (and so of throw 2) to
+# 1.6 rad makes the arm swing much further in the same segment times: beyond the velocity and acceleration
+# limits. The report says which joint, which segment, how much and when; the panel above shows the same.
+
+# %%
+PITCH = "cycle.throw_1.q.shoulder_pitch [rad]"
+tuned_pitch = panel.sliders[PITCH].value
+panel.edit(PITCH, 1.6)
+print(panel.report.describe())
+print("Simulate button blocked:", panel.simulate_button.disabled)
+print("not simulated:", panel.simulate() is None)
+
+# %% [markdown]
+# Back to the loaded value: the pattern is safe again and can be simulated.
+
+# %%
+panel.edit(PITCH, tuned_pitch)
+print(panel.report.describe())
+
+# %% [markdown]
+# ## Simulating the pattern
+#
+# One press of Simulate is this call. With the expert pattern the balls are lost after a catch or two:
+# that is the starting point the paper describes ("a rudimentary expert", 1 to 3 repeated catches), and what
+# tuning by hand and then learning improve on.
+
+# %%
+result = panel.simulate()
+for i, (duration, catches) in enumerate(zip(result.durations, result.catches, strict=True)):
+    print(f"rollout {i}: juggled {duration:.2f} s with {catches} catch(es)")
+
+# %% [markdown]
+# ## Saving and loading
+#
+# Type a name under "save as" and press Save: the file lands in `data/policies/` as a policy JSON (with the
+# expert's Gaussian re-centred on the tuned via points, ready for learning). An existing file is only
+# replaced with "overwrite" ticked. Load lists the files of that folder; a file that is not a valid policy
+# is refused with the reason, for example:
+
+# %%
+print(panel.load(POLICIES / "does_not_exist.json"))
+print(panel.messages["file"])
+
+# %% [markdown]
+# `panel.close()` stops the 3D view's server when you are done (it also stops with the kernel).
