@@ -11,6 +11,7 @@ import datetime as _dt
 import sys
 from pathlib import Path
 
+from jugglelib.cli import integer, positive_float
 from jugglelib.io import atomic_write_json
 from jugglelib.learning import ALGORITHMS, LearnConfig
 
@@ -27,34 +28,9 @@ DEFAULT_POLICY = str(_data("policies/expert.json"))
 RESULTS = _data("results")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
-    return value
+_positive_int = integer(1)
+_non_negative_int = integer(0)
+_positive_float = positive_float
 
 
 def _existing_file(text: str) -> str:
