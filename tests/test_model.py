@@ -171,7 +171,7 @@ def _compiled_wedges(model):
     lay = layout(model)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    R, apex = data.xmat[lay.funnel_body].reshape(3, 3), data.xpos[lay.funnel_body]
+    R, origin = data.xmat[lay.funnel_body].reshape(3, 3), data.xpos[lay.funnel_body]
     boxes = [
         g
         for g in range(model.ngeom)
@@ -179,22 +179,26 @@ def _compiled_wedges(model):
         and model.geom_contype[g]
         and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
     ]
-    centres = np.array([(data.geom_xpos[g] - apex) @ R for g in boxes])
+    centres = np.array([(data.geom_xpos[g] - origin) @ R for g in boxes])
     axes = np.array(
         [(data.geom_xmat[g].reshape(3, 3).T @ R) for g in boxes]
     )  # rows: box axes in the funnel frame
-    return centres, axes, model.geom_size[boxes], data.site_xpos[lay.seat_site], apex, R
+    return centres, axes, model.geom_size[boxes], data.site_xpos[lay.seat_site], origin, R
 
 
 def test_funnel_geometry_opening_seat_no_gaps_no_intrusion(model):
     """Compiled wedges: faces 37.5 mm from the seat, 170 mm opening, no gaps between faces, nothing inside."""
-    centres, axes, sizes, seat_world, apex, R = _compiled_wedges(model)
+    centres, axes, sizes, seat_world, origin, R = _compiled_wedges(model)
     assert len(centres) == funnel.N_WEDGES
-    np.testing.assert_allclose((seat_world - apex) @ R, SEAT_IN_FUNNEL, atol=1e-12)
+    np.testing.assert_allclose((seat_world - origin) @ R, SEAT_IN_FUNNEL, atol=1e-12)
     normal = axes[:, 2]  # each box's thin axis, pointing into the funnel
     inner = centres + normal * sizes[:, 2:3]  # centre of each box's inner side
-    # inner sides lie on planes through the apex, one ball radius from the seat
-    np.testing.assert_allclose(np.einsum("kj,kj->k", normal, inner), 0.0, atol=1e-9)
+    # inner sides lie on the planes of one cone: each at the half-angle from the axis, all through one
+    # point of the axis (the apex), one ball radius from the seat
+    np.testing.assert_allclose(normal[:, 2], np.sin(funnel.HALF_ANGLE), atol=1e-9)
+    np.testing.assert_allclose(np.hypot(normal[:, 0], normal[:, 1]), np.cos(funnel.HALF_ANGLE), atol=1e-9)
+    apex_on_axis = np.einsum("kj,kj->k", normal, inner) / normal[:, 2]
+    np.testing.assert_allclose(apex_on_axis, funnel.apex_height(), atol=1e-9)
     np.testing.assert_allclose(np.einsum("kj,kj->k", normal, SEAT_IN_FUNNEL - inner), 0.0375, atol=1e-9)
     # every box lies on the outer side of its own plane: the funnel's interior (inside all planes) is free
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
@@ -211,6 +215,32 @@ def test_funnel_geometry_opening_seat_no_gaps_no_intrusion(model):
     flat_to_flat = 2 * np.hypot(rim[..., 0], rim[..., 1]).max() * np.cos(np.pi / funnel.N_WEDGES)
     assert flat_to_flat == pytest.approx(0.170, abs=1e-9)
     assert np.ptp(rim[..., 2]) < 1e-12 and rim[0, 0, 2] == pytest.approx(funnel.rim_height())
+    # depth: a seated ball lies wholly inside the funnel (its top below the rim)
+    assert SEAT_IN_FUNNEL[2] + funnel.BALL_RADIUS < funnel.rim_height()
+
+
+@settings(max_examples=30)
+@given(st.floats(min_value=np.radians(15.0), max_value=np.radians(60.0)))
+def test_funnel_keeps_the_published_figures_at_any_half_angle(alpha):
+    """Whatever the (unpublished) depth: the seat 48 mm above the base frame and the 170 mm opening stay."""
+    seat = np.array([0.0, 0.0, funnel.SEAT_HEIGHT])
+    np.testing.assert_allclose(funnel.face_clearance(seat, alpha), funnel.BALL_RADIUS, atol=1e-12)
+    assert funnel.seat_lift(np.zeros((1, 2)), alpha)[0] == pytest.approx(funnel.SEAT_HEIGHT, abs=1e-12)
+    rim = funnel.wedge_vertices(alpha)[:, 2:]
+    flat_to_flat = 2 * np.hypot(rim[..., 0], rim[..., 1]).max() * np.cos(np.pi / funnel.N_WEDGES)
+    assert flat_to_flat == pytest.approx(funnel.OPENING_DIAMETER, abs=1e-12)
+    # the rim lies where the cone of half-angle alpha through the apex is 85 mm from the axis
+    assert np.tan(alpha) * (funnel.rim_height(alpha) - funnel.apex_height(alpha)) == pytest.approx(0.085)
+    # a steeper cone is deeper: the apex drops and the rim rises
+    steeper = 0.9 * alpha
+    assert funnel.apex_height(steeper) < funnel.apex_height(alpha)
+    assert funnel.rim_height(steeper) > funnel.rim_height(alpha)
+
+
+@pytest.mark.parametrize("alpha", [0.0, -0.1, np.pi / 2, 2.0])
+def test_funnel_rejects_a_half_angle_outside_0_to_90_degrees(alpha):
+    with pytest.raises(ValueError, match="half-angle"):
+        funnel.apex_height(alpha)
 
 
 def test_balls_floor_and_launcher(model):
@@ -383,14 +413,24 @@ def test_arm_holds_the_home_pose_with_ball_1_seated(model):
 
 
 @pytest.mark.parametrize(
-    ("drop_height", "offset"),
-    [(0.1, (0.02, 0.01)), (0.3, (0.02, 0.015)), (0.6, (0.04, 0.0)), (1.0, (0.0, 0.0))],
+    ("drop_height", "offset", "velocity"),
+    [
+        (0.1, (0.02, 0.01), (0.0, 0.0, 0.0)),
+        (0.3, (0.02, 0.015), (0.0, 0.0, 0.0)),
+        (0.6, (0.04, 0.0), (0.0, 0.0, 0.0)),
+        (1.0, (0.0, 0.0), (0.0, 0.0, 0.0)),
+        # fast, off-centre entries like a caught ball's: 5 m/s down, 0.5 m/s sideways, 3 cm off the axis
+        (0.12, (0.03, 0.0), (0.0, 0.5, -5.0)),
+        (0.12, (0.0, -0.03), (0.5, 0.0, -5.0)),
+        (0.12, (-0.03, 0.0), (0.0, -0.5, -5.0)),
+    ],
 )
-def test_ball_dropped_into_the_funnel_settles_at_the_seat(model, drop_height, offset):
-    """A ball dropped (from rest, off-centre) into the funnel of the held arm stays in it and comes to rest on the seat.
+def test_ball_dropped_into_the_funnel_settles_at_the_seat(model, drop_height, offset, velocity):
+    """A ball dropped (off-centre, from rest or thrown down) into the funnel of the held arm stays in it and comes to rest on the seat.
 
-    The ball is frictionless (see scene.xml), so only the contact damping takes out its sideways motion:
-    this holds for gentle entries like these; a fast entry far off the axis slides up the other side.
+    The ball is frictionless (see scene.xml), so only the contact damping and the funnel's depth keep its
+    sideways motion in: the cases include fast entries (5 m/s down, 0.5 m/s sideways, 3 cm off the axis),
+    which slid out of the former shallow funnel (half-angle 51.4 degrees, seat 20 mm below the rim).
     """
     lay = layout(model)
     data = _hold_home(model)
@@ -399,9 +439,10 @@ def test_ball_dropped_into_the_funnel_settles_at_the_seat(model, drop_height, of
     b1 = lay.ball_qpos[0]
     v1 = model.jnt_dofadr[model.joint("ball_1").id]
     data.qpos[b1 : b1 + 3] = seat + np.array([offset[0], offset[1], drop_height])
+    data.qvel[v1 : v1 + 3] = velocity
     ball = model.geom("ball_1").id
     wedges = {model.geom(f"funnel_wedge_{k:02d}").id for k in range(funnel.N_WEDGES)}
-    touched, rise, distance = None, [], []
+    touched, rise, distance, height = None, [], [], []
     for k in range(1500):  # 3 s
         mujoco.mj_step(model, data)
         pairs = data.contact.geom[: data.ncon]
@@ -409,9 +450,11 @@ def test_ball_dropped_into_the_funnel_settles_at_the_seat(model, drop_height, of
             touched = k
         rise.append(data.qpos[b1 + 2] - data.site_xpos[lay.seat_site][2])
         distance.append(np.linalg.norm(data.qpos[b1 : b1 + 3] - data.site_xpos[lay.seat_site]))
+        R, origin = data.xmat[lay.funnel_body].reshape(3, 3), data.xpos[lay.funnel_body]
+        height.append((data.qpos[b1 : b1 + 3] - origin) @ R[:, 2])  # along the funnel axis
     assert touched is not None
-    rim = funnel.OPENING_DIAMETER / 2
-    assert max(distance[touched:]) < rim  # never out of the funnel once in it
+    entered = int(np.argmax(np.array(height) < funnel.rim_height()))
+    assert max(height[entered:]) < funnel.rim_height()  # never out of the funnel once in it
     assert max(rise[touched:]) < drop_height  # and never back up to where it fell from (no rebound)
     assert distance[-1] < 1e-3
     assert np.linalg.norm(data.qvel[v1 : v1 + 3]) < 1e-2

@@ -310,10 +310,10 @@ def test_start_of_episode_noise_is_applied_as_documented(expert):
     lay = layout(model)
     data.qpos[lay.arm_qpos] = expert.start_position
     mujoco.mj_kinematics(model, data)
-    R, apex = data.xmat[lay.funnel_body].reshape(3, 3), data.xpos[lay.funnel_body]
-    local = (result.recording.balls[:, 0, 0] - apex) @ R
+    R, origin = data.xmat[lay.funnel_body].reshape(3, 3), data.xpos[lay.funnel_body]
+    local = (result.recording.balls[:, 0, 0] - origin) @ R
     np.testing.assert_allclose(local[:, :2], result.noise.seat_offset, atol=1e-12)
-    clearance = local @ funnel.inward_normals().T - funnel.BALL_RADIUS
+    clearance = funnel.face_clearance(local) - funnel.BALL_RADIUS
     assert np.all(clearance.min(axis=1) > -1e-12) and np.all(np.abs(clearance.min(axis=1)) < 1e-12)
 
 

@@ -97,29 +97,19 @@ def _model() -> tuple[mujoco.MjModel, Layout, np.ndarray]:
     return model, layout(model), release_point(model)
 
 
-def _seat_lift(offsets: np.ndarray) -> np.ndarray:
-    """Height (m) along the funnel axis at which a ball offset by ``offsets`` (N, 2) across it just touches a face.
-
-    For face k with inward normal n_k, the ball centre c = (o, h) is ``BALL_RADIUS`` from the face plane
-    (through the apex) when n_k . c = R; the largest h over the faces keeps the ball out of all of them.
-    """
-    n = funnel.inward_normals()
-    return np.max((funnel.BALL_RADIUS - offsets @ n[:, :2].T) / n[:, 2], axis=1)
-
-
 def initial_qpos(starts: np.ndarray, episode: EpisodeNoise) -> np.ndarray:
     """Initial qpos (N, nq): arm at rest at each start pose, ball 1 seated (with offset), ball 2 at release."""
     model, lay, release = _model()
     data = mujoco.MjData(model)
     qpos = np.tile(model.qpos0, (len(starts), 1))
-    lift = _seat_lift(episode.seat_offset)
+    lift = funnel.seat_lift(episode.seat_offset)
     for i, q in enumerate(starts):
         _, rotation = ball_seat_frame(model, q, data, lay=lay)
-        apex = data.xpos[lay.funnel_body]
+        origin = data.xpos[lay.funnel_body]  # funnel base frame
         local = np.array([episode.seat_offset[i, 0], episode.seat_offset[i, 1], lift[i]])
         qpos[i, lay.arm_qpos] = q
         b1, b2 = lay.ball_qpos
-        qpos[i, b1 : b1 + 3] = apex + rotation @ local
+        qpos[i, b1 : b1 + 3] = origin + rotation @ local
         qpos[i, b1 + 3 : b1 + 7] = (1.0, 0.0, 0.0, 0.0)
         qpos[i, b2 : b2 + 3] = release + episode.release_offset[i]
         qpos[i, b2 + 3 : b2 + 7] = (1.0, 0.0, 0.0, 0.0)
