@@ -19,7 +19,9 @@ makes every crash recoverable:
    never run twice and never lost. A server that restarted (and forgot the key) runs it afresh.
 3. ``executed``: the rollout file is written, then the line. ``labelled``: the operator's label (reward
    from tracking, overridden, or ``corrupted``), file rewritten, then the line. A corrupted rollout is
-   repeated with the **same parameters** under attempt + 1 (the paper's rule).
+   repeated with the **same parameters** under attempt + 1 (the paper's rule). A rollout whose ball
+   observations give no juggling time (the tracker was silent, ball 2 never left the launcher) has no
+   tracked reward, only the reason (``evidence``): it is repeated, or the operator gives the reward.
 4. ``updated``: after 25 accepted rollouts eREPS is told, the learner file is written, then the line; the
    next episode is sampled at once.
 

@@ -446,10 +446,27 @@ def trajectory_document(policy: JugglingPolicy, duration: float) -> dict:
     return {"policy": policy.to_dict(), "duration": duration}
 
 
+def _check_json(value: Any, where: str) -> None:
+    """A policy document holds only what JSON holds (maps, lists, str, numbers, bool, nil): not the arrays
+    or bytes msgpack may carry. Raises BadTrajectoryError naming the first field that breaks this."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_json(item, f"{where}.{key}")
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_json(item, f"{where}[{i}]")
+    elif value is not None and not isinstance(value, (str, int, float)):  # bool is an int
+        raise BadTrajectoryError(
+            f"field {where} must be a JSON value (map, list, string, number, bool or nil), "
+            f"got {type(value).__name__}"
+        )
+
+
 def parse_trajectory(doc: Any, *, max_duration: float) -> tuple[JugglingPolicy, float]:
     """The policy and duration (s) of a wire trajectory; raises BadTrajectoryError naming the field."""
     if not isinstance(doc, dict):
         raise BadTrajectoryError(f"field body.trajectory must be a map, got {type(doc).__name__}")
+    _check_json(doc.get("policy"), "body.trajectory.policy")
     try:
         policy = JugglingPolicy.from_dict(doc.get("policy"))
     except PolicyError as exc:

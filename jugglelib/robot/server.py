@@ -58,6 +58,7 @@ from jugglelib.robot.protocol import (
     PROTOCOL_VERSION,
     STATE_TOPIC,
     BadRequestError,
+    BadTrajectoryError,
     IdempotencyConflictError,
     JobResult,
     LeaseHeldError,
@@ -388,7 +389,7 @@ class RobotServer:
                 f"a request is one frame (one send on a DEALER socket), got {len(frames) - 1} frames; "
                 "REQ sockets are not supported"
             )
-            delimiter = [b""] if len(frames) > 2 and not frames[1].bytes else []  # so that a REQ reads it
+            delimiter = [] if frames[1].bytes else [b""]  # a REQ's empty frame first: so that it reads it
             self._send(frames[0].bytes, *delimiter, encode_reply("", error=error))
             return
         identity, payload = frames[0].bytes, frames[1]
@@ -553,7 +554,7 @@ class RobotServer:
 
     def _op_validate(self, body: dict, peer: str) -> dict:
         policy, duration = parse_trajectory(body.get("trajectory"), max_duration=self.config.max_duration)
-        report = safety.check(policy, self.config.limits, raise_on_violation=False)
+        report = self._safety_report(policy)
         error, speed = self._start_error(policy.start_position)
         at_start = error <= self.config.start_tolerance and speed <= self.config.start_velocity_tolerance
         return ValidationReport(
@@ -564,6 +565,12 @@ class RobotServer:
             end_time=end_time(policy, duration),
             trajectory_hash=trajectory_hash(policy, duration),
         ).to_wire()
+
+    def _safety_report(self, policy) -> safety.SafetyReport:
+        try:
+            return safety.check(policy, self.config.limits, raise_on_violation=False)
+        except ValueError as exc:  # finite numbers so large that the spline overflows: nothing to check
+            raise BadTrajectoryError(f"field body.trajectory.policy cannot be checked: {exc}") from exc
 
     def _enqueue(self, job: Job) -> None:
         with self._lock:
@@ -643,7 +650,7 @@ class RobotServer:
                 details={"hash": earlier},
             )
         self._require_operational()
-        report = safety.check(policy, self.config.limits, raise_on_violation=False)
+        report = self._safety_report(policy)
         if not report.ok:
             violations = [v.describe() for v in report.violations]
             raise UnsafeTrajectoryRefused(
