@@ -340,7 +340,9 @@ def _run(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers) -> None:
     """Register the ``search`` subcommand."""
-    from jugglelib.commands import _non_negative_int, _positive_float, _positive_int
+    from jugglelib.cli import integer, positive_float
+
+    _positive_int, _non_negative_int, _positive_float = integer(1), integer(0), positive_float
 
     defaults = SearchConfig()
     parser = subparsers.add_parser(

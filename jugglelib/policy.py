@@ -566,7 +566,7 @@ def _parse(doc: Any) -> JugglingPolicy:
             f"field schema_version must be {SCHEMA_VERSION} (this jugglelib's format), got {version!r}"
         )
     joints = _get(doc, "joint_names", "", list)
-    if tuple(joints) != JOINT_NAMES:
+    if not all(isinstance(j, str) for j in joints) or tuple(joints) != JOINT_NAMES:
         raise PolicyError(f"field joint_names must be {list(JOINT_NAMES)}, got {joints!r}")
     start = _get(doc, "start", "", dict)
     stroke = _get(doc, "stroke", "", dict)
@@ -578,7 +578,7 @@ def _parse(doc: Any) -> JugglingPolicy:
     if gaussian is not None:
         _get(doc, "gaussian", "", dict)
         names = _get(gaussian, "parameter_names", "gaussian", list)
-        if tuple(names) != PARAMETER_NAMES:
+        if not all(isinstance(n, str) for n in names) or tuple(names) != PARAMETER_NAMES:
             raise PolicyError(
                 "field gaussian.parameter_names must list this jugglelib's 21 reduced parameters in order"
             )

@@ -317,10 +317,12 @@ def check(
     limits = Limits.default() if limits is None else limits
     if not isinstance(limits, Limits):
         raise TypeError(f"limits must be a jugglelib.safety.Limits, got {type(limits).__name__}")
-    extrema = segment_extrema(policy)
-    finite = np.all(np.isfinite(extrema.minimum)) and np.all(np.isfinite(extrema.maximum))
-    if not finite:  # cannot happen for a validated policy; kept as the last line of defence
-        raise ValueError("trajectory contains non-finite values")
+    with np.errstate(over="ignore", invalid="ignore"):
+        extrema = segment_extrema(policy)
+    if not (np.all(np.isfinite(extrema.minimum)) and np.all(np.isfinite(extrema.maximum))):
+        # finite via points so large (e.g. 1e308 rad) that the cubic overflows: far outside any limit
+        largest = float(np.abs(policy.to_full_vector()).max())
+        raise ValueError(f"trajectory overflows double precision: a via-point value of magnitude {largest:.3g} is far beyond every limit")
     report = SafetyReport(
         tuple(_violations(policy, extrema, limits)), extrema, policy.segments.labels, limits
     )

@@ -306,6 +306,8 @@ def _edit(path, value):
         (("stroke", "via_points", 2, "velocity"), KeyError, r"missing field stroke.via_points\[2\].velocity"),
         (("start", "hold"), "0.1", "start.hold must be"),
         (("joint_names",), ["a", "b", "c", "d"], "joint_names must be"),
+        (("joint_names",), [[1, 2], "b", "c", "d"], "joint_names must be"),
+        (("gaussian", "parameter_names"), [[0.0]] * 21, "parameter_names must list"),
         (("gaussian", "mean"), [0.0] * 20, r"gaussian.mean must be numbers of shape \(21,\)"),
         (("cycle", "durations"), [0.4, 0.0, 0.4, 0.1], "catch_2->throw_2 must be > 0 s"),
     ],

@@ -69,8 +69,8 @@ def test_bad_serve_settings_exit_2_with_one_clear_line(args, message, capsys):
     "args, message",
     [
         (["serve", "--fast"], "one of the arguments --sim --backend is required"),
-        (["serve", "--sim", "--insecure", "--lease-ttl", "0"], "must be a finite number > 0"),
-        (["serve", "--sim", "--speed", "fast"], "must be a number"),
+        (["serve", "--sim", "--insecure", "--lease-ttl", "0"], "expected a finite number > 0"),
+        (["serve", "--sim", "--speed", "fast"], "expected a number > 0"),
     ],
 )
 def test_bad_serve_arguments_exit_2_with_usage(args, message, capsys):

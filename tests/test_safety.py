@@ -150,3 +150,14 @@ def test_check_does_not_depend_on_state():
     a = check(REFERENCE, TIGHT, raise_on_violation=False)
     b = check(JugglingPolicy.from_dict(REFERENCE.to_dict()), TIGHT, raise_on_violation=False)
     assert a.violations == b.violations
+
+
+def test_huge_finite_via_points_get_a_clear_error_without_numpy_warnings():
+    import warnings
+
+    theta = REFERENCE.to_vector().copy()
+    theta[0] = 1e308
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="overflows double precision: a via-point value of magnitude 1e"):
+            check(REFERENCE.from_vector(theta))

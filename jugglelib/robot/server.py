@@ -39,6 +39,7 @@ from zmq.auth.thread import ThreadAuthenticator
 
 import jugglelib
 from jugglelib import safety
+from jugglelib.cli import integer, positive_float
 from jugglelib.io import atomic_write_json
 from jugglelib.robot import keys
 from jugglelib.robot.backend import (
@@ -852,26 +853,6 @@ class RobotServer:
 # --------------------------------------------------------------------------------------------------
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an int, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "serve",
@@ -911,11 +892,11 @@ def add_parser(subparsers) -> None:
     )
     pace.add_argument(
         "--speed",
-        type=_positive,
+        type=positive_float,
         default=1.0,
         help="simulated seconds per wall second (default 1: real time)",
     )
-    sim.add_argument("--seed", type=_count, default=0, help="root seed of the rollout noise (default 0)")
+    sim.add_argument("--seed", type=integer(0), default=0, help="root seed of the rollout noise (default 0)")
     sim.add_argument(
         "--no-noise",
         action="store_true",
@@ -941,7 +922,7 @@ def add_parser(subparsers) -> None:
     ):
         safety_group.add_argument(
             f"--{name.replace('_', '-')}",
-            type=_positive,
+            type=positive_float,
             default=defaults[name].default,
             help=f"{unit} (default %(default)s)",
         )
