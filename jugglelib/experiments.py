@@ -260,6 +260,18 @@ def results_table(results: str | os.PathLike) -> str:
     """Markdown table of the paper's claims next to the figures in ``results`` (missing studies are marked)."""
     results = Path(results)
     rows = []
+    run = _load(results / "learn" / "summary.json")
+    if run is not None:
+        means = run["mean_return"]
+        first_full = next((k + 1 for k, m in enumerate(run["best_return"]) if m >= run["config"]["max_duration"]), None)
+        rows.append(
+            (
+                f"learning curve (Figure 3; seed {run['config']['seed']})",
+                PAPER["learning"],
+                f"episode mean return {means[0]:.2f} s -> {means[-1]:.2f} s over {len(means)} episodes of "
+                f"{run['config']['rollouts']}; first 10 s rollout in episode {first_full}",
+            )
+        )
     batch = _load(results / "batch_size" / "batch_size.json")
     if batch is not None:
         full = batch["full_duration_fraction"]

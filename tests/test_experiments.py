@@ -67,6 +67,10 @@ def test_results_table_marks_missing_studies_and_fills_present_ones(tmp_path):
     batch_size_study(TINY, tmp_path / "batch_size", sizes=[25], seeds=[0])
     table = results_table(tmp_path)
     assert "learning (N = 25, 20 episodes)" in table and table.count("not run yet") == 3
+    from jugglelib.learning import learn
+
+    learn(TINY, tmp_path / "learn", figures=False)
+    assert "learning curve (Figure 3; seed 0)" in results_table(tmp_path)
 
 
 def cli(*args):
