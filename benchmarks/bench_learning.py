@@ -6,7 +6,7 @@
    Baseline, in the same process: raw ``mujoco.rollout.Rollout`` (2 threads) simulating the same number of
    physics steps -- the juggling steps the run needed, sum(returns) / dt -- in batches of ``--rollouts``
    with precomputed controls of the learned pattern. Goal (issue 5): learn <= 1.5 x raw.
-2. A batch-size seed study (``--seeds`` seeds, short runs) on a local Dask cluster of 1 worker and of 2
+2. A batch-size seed study (``--seeds`` seeds x N = 10, 25, ``--study-episodes`` episodes) on a local Dask cluster of 1 worker and of 2
    workers, same tasks. Goal: 2 workers >= 1.8 x faster than 1; the results must be identical.
 """
 
@@ -46,38 +46,49 @@ def raw_equivalent(policy: JugglingPolicy, total_steps: int, batch: int, nthread
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--rollouts", type=int, default=25)
-    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--seeds", type=int, default=6)
+    parser.add_argument("--study-episodes", type=int, default=6)
     args = parser.parse_args()
     dt = wam4().control_dt
     with tempfile.TemporaryDirectory() as tmp:
-        config = LearnConfig(policy=str(EXPERT), episodes=args.episodes, rollouts=args.rollouts, seed=0, nthread=2)
+        config = LearnConfig(
+            policy=str(EXPERT), episodes=args.episodes, rollouts=args.rollouts, seed=0, nthread=2
+        )
         start = time.perf_counter()
         result = learn(config, Path(tmp) / "run", figures=False)
         learn_seconds = time.perf_counter() - start
         steps = int(round(result.returns.sum() / dt))
         final = JugglingPolicy.load(Path(tmp) / "run" / "final_policy.json")
         raw_seconds = raw_equivalent(final, steps, args.rollouts, nthread=2)
-        print(f"learn: {args.episodes} x {args.rollouts} rollouts, {steps:,} juggling steps ({steps * dt:.0f} s simulated)")
+        print(
+            f"learn: {args.episodes} x {args.rollouts} rollouts, {steps:,} juggling steps ({steps * dt:.0f} s simulated)"
+        )
         print(f"  learn wall time          {learn_seconds:8.1f} s")
         print(f"  raw mujoco.rollout       {raw_seconds:8.1f} s  (same steps, 2 threads)")
         print(f"  ratio learn / raw        {learn_seconds / raw_seconds:8.2f}   goal <= 1.5")
 
-        short = dataclasses.replace(config, episodes=3, rollouts=10, nthread=1)
+        short = dataclasses.replace(config, episodes=args.study_episodes, rollouts=10, nthread=1)
         seeds = range(args.seeds)
         timings, reports = {}, {}
         for workers in (1, 2):
             with open_executor(workers=workers, dask=True) as executor:
                 start = time.perf_counter()
-                reports[workers] = batch_size_study(short, Path(tmp) / f"dask{workers}", sizes=[10, 25], seeds=seeds, executor=executor)
+                reports[workers] = batch_size_study(
+                    short, Path(tmp) / f"dask{workers}", sizes=[10, 25], seeds=seeds, executor=executor
+                )
                 timings[workers] = time.perf_counter() - start
         same = reports[1]["runs"] == reports[2]["runs"]
-        print(f"seed study: {2 * args.seeds} learn runs (3 episodes), local Dask cluster")
+        print(f"seed study: {2 * args.seeds} learn runs ({args.study_episodes} episodes), local Dask cluster")
         print(f"  1 worker                 {timings[1]:8.1f} s")
         print(f"  2 workers                {timings[2]:8.1f} s")
-        print(f"  speed-up                 {timings[1] / timings[2]:8.2f}   goal >= 1.8; identical results: {same}")
+        print(
+            f"  speed-up                 {timings[1] / timings[2]:8.2f}   goal >= 1.8; identical results: {same}"
+        )
 
 
 if __name__ == "__main__":

@@ -85,8 +85,13 @@ def run_tasks(
     tasks: Sequence[Any],
     executor: Executor | None = None,
     on_result: Callable[[int, Any], None] | None = None,
+    cost: Callable[[Any], float] | None = None,
 ) -> list[Any]:
-    """``[fn(t) for t in tasks]`` on ``executor`` (in this process when None), results in task order."""
+    """``[fn(t) for t in tasks]`` on ``executor`` (in this process when None), results in task order.
+
+    With ``cost`` (an estimate of each task's run time), tasks are submitted longest first, so the last
+    workers to finish are not left with the longest tasks; the results keep the task order.
+    """
     if executor is None:
         results = []
         for i, task in enumerate(tasks):
@@ -96,7 +101,10 @@ def run_tasks(
         return results
     from concurrent.futures import as_completed
 
-    futures = {executor.submit(fn, task): i for i, task in enumerate(tasks)}
+    order = (
+        sorted(range(len(tasks)), key=lambda i: -cost(tasks[i])) if cost is not None else range(len(tasks))
+    )
+    futures = {executor.submit(fn, tasks[i]): i for i in order}
     results: list[Any] = [None] * len(tasks)
     for future in as_completed(futures):
         i = futures[future]

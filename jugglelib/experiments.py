@@ -125,6 +125,11 @@ def run_seed(task: SeedTask) -> dict[str, Any]:
     }
 
 
+def _task_cost(task: SeedTask) -> float:
+    """Rough run time of a seed task: rollouts simulated (CMA-ES and eREPS cost alike)."""
+    return task.config.episodes * task.config.rollouts
+
+
 def _seed_tasks(
     base: LearnConfig, out: Path, seeds: Sequence[int], **variants: Sequence[Any]
 ) -> list[SeedTask]:
@@ -149,7 +154,7 @@ def batch_size_study(
     """Final-policy juggling time over ``seeds`` at each batch size (the paper's Figure 2(a))."""
     out = Path(out)
     tasks = _seed_tasks(base, out, list(seeds), rollouts=list(sizes))
-    results = run_tasks(run_seed, tasks, executor, on_result)
+    results = run_tasks(run_seed, tasks, executor, on_result, cost=_task_cost)
     by_size = {n: [r["final_mean_duration"] for r in results if r["rollouts"] == n] for n in sizes}
     report = {
         "config": base.to_dict(),
@@ -178,7 +183,7 @@ def ablation_study(
     """eREPS vs plain eREPS vs CMA-ES on the same seeds and budget, with the per-episode KL."""
     out = Path(out)
     tasks = _seed_tasks(base, out, list(seeds), algorithm=list(algorithms))
-    results = run_tasks(run_seed, tasks, executor, on_result)
+    results = run_tasks(run_seed, tasks, executor, on_result, cost=_task_cost)
     curves = {
         a: np.array([r["episode_mean_return"] for r in results if r["algorithm"] == a]) for a in algorithms
     }
@@ -263,7 +268,9 @@ def results_table(results: str | os.PathLike) -> str:
     run = _load(results / "learn" / "summary.json")
     if run is not None:
         means = run["mean_return"]
-        first_full = next((k + 1 for k, m in enumerate(run["best_return"]) if m >= run["config"]["max_duration"]), None)
+        first_full = next(
+            (k + 1 for k, m in enumerate(run["best_return"]) if m >= run["config"]["max_duration"]), None
+        )
         rows.append(
             (
                 f"learning curve (Figure 3; seed {run['config']['seed']})",

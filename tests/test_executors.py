@@ -23,6 +23,11 @@ def test_results_are_identical_and_in_order_whichever_executor_ran_them():
     assert inline == pooled == dasked
 
 
+def test_longest_first_submission_keeps_the_task_order():
+    with open_executor(workers=2) as pool:
+        assert run_tasks(draw, SEEDS, pool, cost=lambda seed: seed) == run_tasks(draw, SEEDS)
+
+
 def test_progress_callback_sees_every_task_once():
     seen = []
     run_tasks(draw, SEEDS, None, on_result=lambda i, r: seen.append(i))
