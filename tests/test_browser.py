@@ -43,6 +43,8 @@ NOTEBOOK = ROOT / "notebooks" / "01_via_point_tuning.py"
 VIEWPORT = {"width": 800, "height": 600}
 
 if not os.path.exists(CHROMIUM):
+    if os.environ.get("CI"):  # .ci/run installs chromium: in CI a missing browser is a failure, not a skip
+        raise RuntimeError(f"{CHROMIUM} is missing in CI; .ci/run should have installed Debian's chromium")
     pytest.skip(f"{CHROMIUM} is not installed (Debian package chromium)", allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api")
 
