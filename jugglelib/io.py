@@ -40,15 +40,21 @@ def _file_mode(target: Path) -> int:
         return 0o666 & ~umask
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, overwrite: bool = True) -> Path:
-    """Write ``data`` to ``path`` by temp-file-and-rename; refuse an existing file unless ``overwrite``."""
+def atomic_write_bytes(
+    path: str | os.PathLike, data: bytes, *, overwrite: bool = True, mode: int | None = None
+) -> Path:
+    """Write ``data`` to ``path`` by temp-file-and-rename; refuse an existing file unless ``overwrite``.
+
+    ``mode`` (e.g. 0o600 for a secret) is set before any byte is written; by default the file gets the
+    mode of the file it replaces, or what ``open()`` would create.
+    """
     target = Path(path)
     if not overwrite and target.exists():
         raise FileExistsError(f"{target} exists; pass overwrite=True to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        os.fchmod(fd, _file_mode(target))  # mkstemp makes 0600; give the file the mode open() would
+        os.fchmod(fd, _file_mode(target) if mode is None else mode)  # mkstemp itself makes 0600
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()
@@ -66,9 +72,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, overwrite: bool 
     return target
 
 
-def atomic_write_text(path: str | os.PathLike, text: str, *, overwrite: bool = True) -> Path:
+def atomic_write_text(
+    path: str | os.PathLike, text: str, *, overwrite: bool = True, mode: int | None = None
+) -> Path:
     """Write UTF-8 ``text`` atomically (see :func:`atomic_write_bytes`)."""
-    return atomic_write_bytes(path, text.encode("utf-8"), overwrite=overwrite)
+    return atomic_write_bytes(path, text.encode("utf-8"), overwrite=overwrite, mode=mode)
 
 
 _NUMBER_LIST = re.compile(

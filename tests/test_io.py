@@ -43,3 +43,10 @@ def test_a_failed_write_leaves_no_partial_file(tmp_path):
     with pytest.raises(TypeError):
         atomic_write_json(tmp_path / "d.json", {"x": Boom()})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_explicit_mode_is_set_before_any_byte_is_written(tmp_path):
+    path = atomic_write_text(tmp_path / "secret", "key", mode=0o600)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    path = atomic_write_text(path, "key 2", mode=0o600)  # replacing keeps it secret too
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600

@@ -85,9 +85,8 @@ def generate(folder: str | os.PathLike, name: str, *, overwrite: bool = False) -
             f"key {name!r} already exists in {folder} (pass overwrite=True / --overwrite to replace it)"
         )
     public, secret = zmq.curve_keypair()
-    atomic_write_text(files.secret, _certificate("secret", public, secret))  # mkstemp: mode 0600
-    atomic_write_text(files.public, _certificate("public", public, None))
-    os.chmod(files.public, 0o644)
+    atomic_write_text(files.secret, _certificate("secret", public, secret), mode=0o600)
+    atomic_write_text(files.public, _certificate("public", public, None), mode=0o644)
     return files
 
 
@@ -96,8 +95,7 @@ def allow(public_file: str | os.PathLike, allowed_dir: str | os.PathLike) -> Pat
     public_file = Path(public_file)
     load_public(public_file)  # refuse anything that is not a public key
     target = Path(allowed_dir) / public_file.name
-    atomic_write_text(target, public_file.read_text(encoding="ascii"))
-    os.chmod(target, 0o644)
+    atomic_write_text(target, public_file.read_text(encoding="ascii"), mode=0o644)
     return target
 
 
