@@ -73,10 +73,11 @@ def soak(rollouts: int, *, duration: float = 1.0, warmup: int = 20, seed: int = 
         raise ValueError(f"rollouts must be >= 1 and warmup >= 0, got {rollouts} and {warmup}")
     policy = reference_pattern()
     me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}  # e.g. multiprocessing's resource tracker
     statuses: dict[str, int] = {}
     with LocalServer(fast=True, args=["--seed", str(seed)]) as server:
         marker = str(server.folder)
-        started = {server.process.pid} | {p.pid for p in me.children(recursive=True)}
+        started = {server.process.pid} | {p.pid for p in me.children(recursive=True)} - before
         with server.client(name="soak") as robot:
             connected = time.monotonic()
             first = robot.get_state().executions
@@ -102,7 +103,7 @@ def soak(rollouts: int, *, duration: float = 1.0, warmup: int = 20, seed: int = 
             seconds = time.perf_counter() - clock
             gc.collect()
             end = {"server": Usage.of(server.process.pid), "client": Usage.of(me.pid)}
-        started |= {p.pid for p in me.children(recursive=True)}
+        started |= {p.pid for p in me.children(recursive=True)} - before
     return {
         "rollouts": rollouts,
         "warmup": warmup,
