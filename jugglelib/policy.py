@@ -11,7 +11,9 @@ Time line (t = 0 is the episode start, when the launcher releases ball 2)::
     ... throw_1 --c0--> catch_2 --c1--> throw_2 --c2--> catch_1 --c3--> throw_1 (repeats, period c0+..+c3)
 
 The start pose (ball 1 resting in the funnel) and the hold (0.1 s) are fixed by the setup; the arm is at
-rest there. The stroke ends on the cycle's first via point, throw 1.
+rest there. The stroke ends on the cycle's first via point, throw 1. A via point marks the start of the
+movement it names: in the juggling patterns the 0.1 s segments are the throws (``throw_1 -> catch_2``
+tosses ball 1 up) and the 0.4 s segments swing down and across to catch the other ball.
 
 Two parameter views, with an exact map between them:
 
@@ -601,11 +603,16 @@ def _parse(doc: Any) -> JugglingPolicy:
 
 
 def reference_pattern() -> JugglingPolicy:
-    """The rudimentary public pattern of the reference sheet (wam4-juggling-setup.md), zero velocities.
+    """The rudimentary public pattern of the reference sheet (wam4-juggling-setup.md), read literally.
 
-    Cycle throw 1 (-0.08, 1.12, 0, 1.18), catch 2 (-0.12, 0.92, 0, 1.0) and their mirrors, 0.4 s from a
-    throw to the next catch and 0.1 s from a catch to the next throw; stroke from the start pose
-    (-0.1, 1.12, 0, 1.28) held 0.1 s, with the same times.
+    Cycle throw 1 (-0.08, 1.12, 0, 1.18), catch 2 (-0.12, 0.92, 0, 1.0) and their mirrors, at the sheet's
+    via-point times 0.1, 0.5, 0.6, 1.0 s (segments 0.4, 0.1, 0.4, 0.1 s); stroke from the start pose
+    (-0.1, 1.12, 0, 1.28) held 0.1 s, with the same times. Zero velocities.
+
+    A fixed, safe pattern for tests and benchmarks. It does **not** juggle in jugglelib's model: there the
+    short segments must be the throws (low pose to high pose), so the working reading swaps the durations
+    to 0.1, 0.4, 0.1, 0.4 s and a via point marks the start of the movement it names (``throw_1`` is the
+    low pose where ball 1's throw starts). ``data/policies/expert.json`` is that reading.
     """
     throw, catch = np.array([-0.08, 1.12, 0.0, 1.18]), np.array([-0.12, 0.92, 0.0, 1.0])
     return JugglingPolicy(
