@@ -17,12 +17,12 @@ overwrites (numpy Generator from ``--seed``); any exception other than NatNetErr
 from __future__ import annotations
 
 import argparse
-import statistics
 import struct
 import sys
 import time
 
 import numpy as np
+from timing import median_seconds
 
 from jugglelib.tracking.natnet import (
     Frame,
@@ -62,16 +62,6 @@ def sample_frames(rng: np.random.Generator) -> dict[str, Frame]:
         ),
         "1000 markers": Frame(7, labeled_markers=markers(1000), timestamp=1.5),
     }
-
-
-def median_seconds(fn, repeats: int) -> float:
-    fn()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - start)
-    return statistics.median(samples)
 
 
 def unchecked_markers(packet: bytes, offset: int, n: int) -> list:

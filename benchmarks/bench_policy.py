@@ -10,24 +10,12 @@ comparable figures on a shared machine.
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline
+from timing import median_seconds
 
 from jugglelib import safety
 from jugglelib.policy import reference_pattern
-
-
-def median_seconds(fn, repeats: int = 200) -> float:
-    fn()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - start)
-    return statistics.median(samples)
 
 
 def scipy_baseline(policy, t):
