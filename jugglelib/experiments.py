@@ -20,11 +20,15 @@ import numpy as np
 from jugglelib import figures
 from jugglelib.executors import run_tasks
 from jugglelib.io import atomic_write_json
-from jugglelib.learning import EVALUATION_STREAM, LearnConfig, RunFolder, episode_seed, learn
+from jugglelib.learning import (
+    ENDURANCE_STREAM,
+    EVALUATION_STREAM,
+    LearnConfig,
+    RunFolder,
+    episode_seed,
+    learn,
+)
 from jugglelib.policy import JugglingPolicy
-
-ENDURANCE_STREAM = 13
-
 
 # --------------------------------------------------------------------------------------------------
 # Evaluation of a policy's pattern (its mean)

@@ -42,8 +42,12 @@ from jugglelib.policy import JugglingPolicy, PolicyError
 from jugglelib.safety import UnsafeTrajectoryError, check
 
 ALGORITHMS: dict[str, type[AskTellLearner]] = {"ereps": EREPS, "plain-ereps": PlainEREPS, "cma-es": CMAES}
-NOISE_STREAM = 7  # SeedSequence key separating the simulation noise from the learner's draws
-EVALUATION_STREAM = 11  # SeedSequence key of evaluation rollouts
+# SeedSequence keys of the independent noise streams (one definition, so no two studies share noise)
+NOISE_STREAM = 7  # the simulation noise of learning episodes, apart from the learner's draws
+EVALUATION_STREAM = 11  # evaluation rollouts of a policy mean
+SEARCH_STREAM = 13  # pattern-search generations
+VALIDATION_STREAM = 17  # the pattern search's final validation rollouts
+ENDURANCE_STREAM = 19  # endurance tries
 
 
 class ConfigError(ValueError):

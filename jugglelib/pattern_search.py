@@ -35,8 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from jugglelib.baselines import CMAES
+from jugglelib.learning import SEARCH_STREAM, VALIDATION_STREAM, policies_from_thetas
 from jugglelib.policy import PARAMETER_NAMES, JugglingPolicy
-from jugglelib.safety import check
 
 #: Parameter groups that ``parameters=`` accepts besides single names (regular expressions over the names).
 PARAMETER_GROUPS: dict[str, str] = {
@@ -46,9 +46,6 @@ PARAMETER_GROUPS: dict[str, str] = {
     "positions": r"\[rad\]$",
     "durations": r"\[s\]$",
 }
-
-SEARCH_STREAM = 13  # SeedSequence key of the search's noise (kept apart from learning and evaluation)
-VALIDATION_STREAM = 17  # SeedSequence key of the final validation rollouts
 
 
 class SearchError(ValueError):
@@ -159,15 +156,15 @@ def evaluate_candidates(
     durations = np.zeros((len(thetas), rollouts))
     catches = np.zeros((len(thetas), rollouts), dtype=np.int64)
     safe = np.zeros(len(thetas), dtype=bool)
-    for c, theta in enumerate(thetas):
-        policy = base.from_vector(theta)
-        if not check(policy, raise_on_violation=False).ok:
+    policies, _ = policies_from_thetas(base, thetas)  # malformed or unsafe candidates are never simulated
+    for c, policy in enumerate(policies):
+        if policy is None:
             continue
         safe[c] = True
         result = simulate(
             policy,
             rollouts,
-            seed=_fresh(seed),
+            seed=seed,  # the same noise for every candidate (sim.rollouts never advances a SeedSequence)
             noise=sim.NoiseModel() if noise else None,
             max_duration=max_duration,
             nthread=nthread,
@@ -175,11 +172,6 @@ def evaluate_candidates(
         durations[c] = result.durations
         catches[c] = result.catches
     return Objective(durations, catches, safe)
-
-
-def _fresh(seed: np.random.SeedSequence) -> np.random.SeedSequence:
-    """A new SeedSequence equal to ``seed``: spawning children advances a SeedSequence, so each candidate gets its own copy."""
-    return np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size)
 
 
 @dataclass(frozen=True)

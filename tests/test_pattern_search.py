@@ -170,3 +170,21 @@ def test_command_writes_a_policy_that_records_its_command_and_refuses_to_overwri
     assert "exists" in capsys.readouterr().err and out.read_bytes() == before
     assert cli.main([*argv, "--force"]) == 0
     assert json.loads(out.read_text())["schema"] == "jugglelib.policy"
+
+
+def test_malformed_candidates_score_zero_instead_of_stopping_the_search(expert):
+    """CMA-ES can propose a negative duration; such a candidate is refused like an unsafe one."""
+    theta = expert.to_vector()
+    malformed = theta.copy()
+    malformed[PARAMETER_NAMES.index("cycle.duration.catch_to_throw [s]")] = -0.05
+    calls: list[JugglingPolicy] = []
+    objective = evaluate_candidates(
+        expert,
+        np.array([malformed, theta]),
+        seed=np.random.SeedSequence(1),
+        rollouts=2,
+        max_duration=1.0,
+        simulate=_recording_simulator(calls),
+    )
+    assert objective.safe.tolist() == [False, True]
+    assert objective.mean[0] == 0.0 and len(calls) == 1

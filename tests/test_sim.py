@@ -373,3 +373,28 @@ def test_a_dropped_ball_ends_the_rollout_early(expert):
     assert not result.success.any() and len(result) == 2
     with pytest.raises(ValueError):
         result.durations[0] = 1.0  # results are read-only
+
+
+def test_a_seed_sequence_gives_the_same_noise_every_time_it_is_passed():
+    """Spawning advances a SeedSequence; the simulation copies it, so common random numbers are easy."""
+    from jugglelib.sim.noise import generators
+
+    seed = np.random.SeedSequence(5)
+    first = [g.normal() for g in generators(seed, 3)]
+    second = [g.normal() for g in generators(seed, 3)]
+    assert first == second and seed.n_children_spawned == 0
+    rng = np.random.default_rng(5)
+    assert [g.normal() for g in generators(rng, 3)] != [g.normal() for g in generators(rng, 3)]
+
+
+def test_noise_streams_are_distinct():
+    from jugglelib import learning
+
+    streams = [
+        learning.NOISE_STREAM,
+        learning.EVALUATION_STREAM,
+        learning.SEARCH_STREAM,
+        learning.VALIDATION_STREAM,
+        learning.ENDURANCE_STREAM,
+    ]
+    assert len(set(streams)) == len(streams)

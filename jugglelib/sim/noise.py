@@ -81,12 +81,19 @@ class EpisodeNoise:
 
 
 def generators(seed, n: int) -> list[np.random.Generator]:
-    """One independent generator per rollout, spawned from ``seed`` (int, SeedSequence or Generator)."""
+    """One independent generator per rollout, spawned from ``seed`` (int, SeedSequence or Generator).
+
+    A SeedSequence is copied before spawning (spawning advances it), so passing the same one twice gives
+    the same noise twice (common random numbers); a Generator is advanced, as a generator should be.
+    """
     if isinstance(seed, np.random.Generator):
         return list(seed.spawn(n))
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer, np.random.SeedSequence)):
         raise TypeError(f"seed must be an int, a numpy SeedSequence or a Generator, got {seed!r}")
-    sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+    if isinstance(seed, np.random.SeedSequence):
+        sequence = np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size)
+    else:
+        sequence = np.random.SeedSequence(int(seed))
     return [np.random.default_rng(child) for child in sequence.spawn(n)]
 
 
