@@ -257,7 +257,10 @@ def test_balls_floor_and_launcher(model):
         )
     floor = model.geom("floor")
     assert floor.type[0] == mujoco.mjtGeom.mjGEOM_PLANE and floor.pos[2] == 0.0
-    np.testing.assert_allclose(release_point(model), (0.88, -0.1, 2.7))
+    # the sheet's "about (0.88, -0.1, 2.7)": height kept, x and y calibrated (tests/test_launcher.py)
+    release = release_point(model)
+    assert release[2] == pytest.approx(2.7)
+    assert np.linalg.norm(release[:2] - (0.88, -0.1)) < 0.015
     # ball 1's default position is the ball seat of the home pose
     seat, _ = ball_seat_frame(model, model.key_qpos[model.keyframe("home").id][lay.arm_qpos], data)
     b1 = lay.ball_qpos[0]

@@ -50,9 +50,9 @@
           group="2" material="wam_dark"/>
     <!-- ball launcher, 3 m above the floor (paper): a tube above the release point, visual only so it
          never touches ball 2 -->
-    <geom name="launcher_tube" type="cylinder" size="0.05 0.12" pos="0.88 -0.1 2.86" contype="0"
+    <geom name="launcher_tube" type="cylinder" size="0.05 0.12" pos="0.8882 -0.0922 2.86" contype="0"
           conaffinity="0" group="2" material="launcher" rgba="0.5 0.5 0.45 0.5"/>
-    <geom name="launcher_arm" type="box" size="0.02 0.02 0.2" pos="0.88 -0.1 3.18" contype="0"
+    <geom name="launcher_arm" type="box" size="0.02 0.02 0.2" pos="0.8882 -0.0922 3.18" contype="0"
           conaffinity="0" group="2" material="launcher"/>
 
     <!-- ball 1: on the ball seat of the home pose (computed from the chain, see README.md) -->
@@ -60,8 +60,10 @@
       <freejoint name="ball_1"/>
       <geom name="ball_1" class="ball" material="ball_red"/>
     </body>
-    <!-- ball 2: at the launcher's release point, (0.88, -0.1, 2.7) m -->
-    <body name="ball_2" pos="0.88 -0.1 2.7">
+    <!-- ball 2: at the launcher's release point. Height 2.7 m (the sheet); x, y calibrated straight above
+         the ball seat of the expert's funnel as ball 2 arrives (the sheet's "about (0.88, -0.1)" met
+         the funnel (8, 8) mm off centre): `python -m jugglelib.sim.launcher`, README.md "Launcher" -->
+    <body name="ball_2" pos="0.8882 -0.0922 2.7">
       <freejoint name="ball_2"/>
       <geom name="ball_2" class="ball" material="ball_blue"/>
     </body>
