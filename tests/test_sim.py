@@ -55,7 +55,7 @@ def _segments(points, times, duration):
 HOME, HIGH = (-0.1, 1.12, 0.0, 1.28), (-0.1, 0.92, 0.0, 1.0)
 # Throw ball 1 with a fast 0.1 s stroke up, then wait for ball 2 under the launcher: one catch, then ball 1
 # comes down beside the funnel and the episode ends (a hand-made reference, not a juggling pattern).
-THROW_AND_CATCH = _segments([HOME, HOME, HIGH, (0.1, 0.92, 0.0, 1.0)], [0.0, 0.1, 0.2, 0.4], 3.0)
+THROW_AND_CATCH = _segments([HOME, HOME, HIGH, (0.09, 0.92, 0.0, 1.0)], [0.0, 0.1, 0.2, 0.4], 3.0)
 
 
 # ---- the reward and the catch rule ------------------------------------------------------------------------
