@@ -265,6 +265,40 @@ def _load(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _evaluation_over_seeds(evaluation: dict | None) -> tuple[str, str, str] | None:
+    """The evaluation row over the learned means of several seeds (names "learned ..."), or None."""
+    if evaluation is None:
+        return None
+    results = evaluation["policies"]
+    learned = [r for name, r in results.items() if name.startswith("learned")]
+    others = [
+        f"{name} {r['mean_duration']:.2f} s" for name, r in results.items() if not name.startswith("learned")
+    ]
+    if not learned:
+        return None
+    means = np.array([r["mean_duration"] for r in learned])
+    capped = sum(r["full_duration_fraction"] == 1.0 for r in learned)
+    cap = learned[0]["max_duration"]
+    text = (
+        f"learned means of {len(learned)} seeds (N = 25): mean {means.mean():.2f} s, median {np.median(means):.2f} s, "
+        f"range {means.min():.2f}-{means.max():.2f} s, {capped} of {len(learned)} reach {cap:.0f} s in all "
+        f"{learned[0]['rollouts']} rollouts"
+    )
+    return ("evaluation over seeds", PAPER["evaluation"], text + (f"; {', '.join(others)}" if others else ""))
+
+
+def _endurance_over_seeds(reports: list[dict]) -> str:
+    """One line for several endurance reports: per policy, the tries that reached the cap, and the catches."""
+    parts = []
+    for report in reports:
+        reached = sum(d >= report["max_duration"] for d in report["durations"])
+        parts.append(
+            f"{report['policy']}: {reached} of {report['tries']} tries reach {report['max_duration'] / 60:.0f} min"
+            f" (longest {max(report['durations']) / 60:.1f} min, {max(report['catches'])} catches)"
+        )
+    return "; ".join(parts)
+
+
 def results_table(results: str | os.PathLike) -> str:
     """Markdown table of the paper's claims next to the figures in ``results`` (missing studies are marked)."""
     results = Path(results)
@@ -322,6 +356,9 @@ def results_table(results: str | os.PathLike) -> str:
         )
     else:
         rows.append(("evaluation", PAPER["evaluation"], "not run yet: `python -m jugglelib evaluate`"))
+    seeds_row = _evaluation_over_seeds(_load(results / "evaluation_seeds" / "evaluation.json"))
+    if seeds_row is not None:
+        rows.append(seeds_row)
     endurance_report = _load(results / "endurance" / "endurance.json")
     if endurance_report is not None:
         tries = ", ".join(
@@ -331,6 +368,9 @@ def results_table(results: str | os.PathLike) -> str:
         rows.append(("endurance", PAPER["endurance"], f"{endurance_report['tries']} tries: {tries}"))
     else:
         rows.append(("endurance", PAPER["endurance"], "not run yet: `python -m jugglelib endurance`"))
+    reports = [_load(path) for path in sorted((results / "endurance_seeds").glob("*/endurance.json"))]
+    if reports:
+        rows.append(("endurance over seeds", PAPER["endurance"], _endurance_over_seeds(reports)))
     ablation = _load(results / "ablation" / "ablation.json")
     if ablation is not None:
         parts = [

@@ -73,6 +73,58 @@ def test_results_table_marks_missing_studies_and_fills_present_ones(tmp_path):
     assert "learning curve (Figure 3; seed 0)" in results_table(tmp_path)
 
 
+def test_results_table_summarises_an_evaluation_over_seeds(tmp_path):
+    from jugglelib.io import atomic_write_json
+
+    def entry(durations):
+        return {
+            "rollouts": len(durations),
+            "max_duration": 120.0,
+            "durations": durations,
+            "mean_duration": float(np.mean(durations)),
+            "full_duration_fraction": float(np.mean(np.array(durations) >= 120.0)),
+        }
+
+    atomic_write_json(
+        tmp_path / "evaluation_seeds" / "evaluation.json",
+        {
+            "policies": {
+                "learned (ereps, seed 0)": entry([120.0, 60.0]),
+                "learned (ereps, seed 1)": entry([120.0, 120.0]),
+                "learned (ereps, seed 2)": entry([30.0, 120.0]),
+                "hand_tuned": entry([100.0, 110.0]),
+            }
+        },
+    )
+    row = next(
+        line for line in results_table(tmp_path).splitlines() if line.startswith("| evaluation over seeds")
+    )
+    # learned means 90, 120, 75 s: mean 95, median 90, one of three at the cap in every rollout
+    assert "mean 95.00 s, median 90.00 s, range 75.00-120.00 s, 1 of 3 reach 120 s in all 2 rollouts" in row
+    assert "hand_tuned 105.00 s" in row
+
+
+def test_results_table_summarises_endurance_over_seeds(tmp_path):
+    from jugglelib.io import atomic_write_json
+
+    for seed, durations, catches in ((1, [1980.0, 600.0], [4000, 1200]), (2, [60.0, 90.0], [120, 180])):
+        atomic_write_json(
+            tmp_path / "endurance_seeds" / f"seed_{seed:03d}" / "endurance.json",
+            {
+                "policy": f"learned (ereps, seed {seed})",
+                "tries": 2,
+                "max_duration": 1980.0,
+                "durations": durations,
+                "catches": catches,
+            },
+        )
+    row = next(
+        line for line in results_table(tmp_path).splitlines() if line.startswith("| endurance over seeds")
+    )
+    assert "learned (ereps, seed 1): 1 of 2 tries reach 33 min (longest 33.0 min, 4000 catches)" in row
+    assert "learned (ereps, seed 2): 0 of 2 tries reach 33 min (longest 1.5 min, 180 catches)" in row
+
+
 def cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "jugglelib", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
