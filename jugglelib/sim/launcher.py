@@ -13,8 +13,8 @@ arrives, before ball 2 has pushed it. Nothing in that rollout depends on where b
 fixed point: recomputing it with the calibrated scene gives the same point.
 
 At the sheet's (0.88, -0.1) the expert's funnel met ball 2 about (8, 8) mm off centre while moving at
-about 0.6 m/s; learned policies inherited the offset and dropped ball 2 in 1-7% of noisy rollouts right
-after its first catch (assets/wam4/README.md, "Launcher").
+about 0.6 m/s; learned policies inherited the offset and dropped ball 2 in up to 7% of noisy rollouts
+right after its first catch (assets/wam4/README.md, "Launcher calibration").
 
 ``python -m jugglelib.sim.launcher [POLICY]`` prints the point and the MJCF line of ``scene.xml``.
 """
@@ -40,15 +40,16 @@ LOOK_AHEAD = 1.0  # s of rollout searched for t*; ball 2 falls 1.6 m from 2.7 m 
 
 @dataclass(frozen=True)
 class CatchPoint:
-    """The solution of (1)-(2): time t* (s) and the ball seat (m, world) at t*."""
+    """The solution of (1)-(2): time t* (s), the ball seat (m, world) at t*, and the release height z_r (m)."""
 
     time: float
     seat: np.ndarray
+    height: float
 
     @property
     def release(self) -> np.ndarray:
         """The calibrated release point (m): (x_seat(t*), y_seat(t*), z_r)."""
-        return np.array([self.seat[0], self.seat[1], release_height()])
+        return np.array([self.seat[0], self.seat[1], self.height])
 
 
 def release_height() -> float:
@@ -86,18 +87,20 @@ def seat_path(policy: JugglingPolicy, duration: float = LOOK_AHEAD) -> tuple[np.
 def catch_point(policy: JugglingPolicy) -> CatchPoint:
     """Solve (1) for t* on the 2 ms grid of :func:`seat_path` (linear interpolation between steps)."""
     gravity = -float(load_model().opt.gravity[2])
+    height = release_height()
     time, seat = seat_path(policy)
-    gap = release_height() - 0.5 * gravity * time**2 - seat[:, 2]  # ball 2's free fall above the seat
+    gap = height - 0.5 * gravity * time**2 - seat[:, 2]  # ball 2's free fall above the seat
     below = np.flatnonzero(gap <= 0.0)
     if below.size == 0 or below[0] == 0:
         raise ValueError(
-            f"ball 2 falling from z = {release_height()} m never meets the ball seat within {LOOK_AHEAD} s"
+            f"ball 2 falling from z = {height} m never meets the ball seat within {LOOK_AHEAD} s"
         )
     k = int(below[0])
     w = gap[k - 1] / (gap[k - 1] - gap[k])  # in (0, 1]
     return CatchPoint(
         time=float(time[k - 1] + w * (time[k] - time[k - 1])),
         seat=(1.0 - w) * seat[k - 1] + w * seat[k],
+        height=height,
     )
 
 
