@@ -269,18 +269,19 @@ def _evaluation_over_seeds(evaluation: dict | None) -> tuple[str, str, str] | No
     """The evaluation row over the learned means of several seeds (names "learned ..."), or None."""
     if evaluation is None:
         return None
-    results = evaluation["policies"]
-    learned = [r for name, r in results.items() if name.startswith("learned")]
-    others = [
-        f"{name} {r['mean_duration']:.2f} s" for name, r in results.items() if not name.startswith("learned")
-    ]
+    learned, others = [], []
+    for name, result in evaluation["policies"].items():
+        if name.startswith("learned"):
+            learned.append(result)
+        else:
+            others.append(f"{name} {result['mean_duration']:.2f} s")
     if not learned:
         return None
     means = np.array([r["mean_duration"] for r in learned])
     capped = sum(r["full_duration_fraction"] == 1.0 for r in learned)
     cap = learned[0]["max_duration"]
     text = (
-        f"learned means of {len(learned)} seeds (N = 25): mean {means.mean():.2f} s, median {np.median(means):.2f} s, "
+        f"learned means of {len(learned)} seeds: mean {means.mean():.2f} s, median {np.median(means):.2f} s, "
         f"range {means.min():.2f}-{means.max():.2f} s, {capped} of {len(learned)} reach {cap:.0f} s in all "
         f"{learned[0]['rollouts']} rollouts"
     )
