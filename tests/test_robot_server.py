@@ -259,7 +259,7 @@ def test_stop_is_answered_during_a_rollout_and_aborts_it(paced):
         assert reply == {"aborted": key.rollout_id, "held": True}
         result = outcome["result"]
         assert result.status == "aborted" and "stop requested by bystander" in result.reason
-        assert result.log["t"][-1] < 4.0
+        assert len(result.log["t"]) == 0 or result.log["t"][-1] < 4.0  # empty: stopped before its first step
         state = other.get_state()  # the stop latches: the robot holds until the lease holder acknowledges
         assert state.mode == "stopped" and state.stop.source == "stop" and state.stop.job == key.rollout_id
         assert robot.acknowledge_stop() == state.stop

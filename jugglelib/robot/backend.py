@@ -88,6 +88,14 @@ class RunLog:
     ball_position: np.ndarray | None = None  # (m, 2, 3) m, NaN where unseen
     release_time: float | None = None  # s, ball 2's release on the run's clock, when the backend knows it
 
+    @classmethod
+    def empty(cls, reference: Reference) -> RunLog:
+        """The log of a run that never started (aborted before its first step): no rows, nothing moved."""
+        rows = np.empty((0, reference.q.shape[1]))
+        return cls(
+            np.empty(0), rows, rows.copy(), rows.copy(), rows.copy(), aborted="aborted before it started"
+        )
+
     @property
     def tracking_error(self) -> float:
         """Largest |q - q_ref| (rad) over the run's joints and steps (0 for an empty run)."""

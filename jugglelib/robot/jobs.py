@@ -142,6 +142,10 @@ class Worker:
             self._run(job)
 
     def _run(self, job: Job) -> None:
+        if job.abort.is_set():  # stopped between its submission and now: it never reaches the backend
+            job.status, job.reason, job.log = JobStatus.ABORTED, job.abort.reason, RunLog.empty(job.reference)
+            self._end(job)
+            return
         job.status = JobStatus.RUNNING
         if job.kind == JobKind.ROLLOUT:
             self.executions += 1
@@ -161,13 +165,16 @@ class Worker:
             job.status, job.reason, job.fault = JobStatus.ABORTED, f"backend error: {exc!r}", True
             self.backend.hold()
         finally:
-            try:
-                self._finished(job)  # first: a stop it latches shows before the arm counts as idle
-            finally:
-                with self._lock:
-                    if self._active is job:
-                        self._active = None
-                job.done.set()
+            self._end(job)
+
+    def _end(self, job: Job) -> None:
+        try:
+            self._finished(job)  # first: a stop it latches shows before the arm counts as idle
+        finally:
+            with self._lock:
+                if self._active is job:
+                    self._active = None
+            job.done.set()
         log.info("%s %s%s", job.id, job.status.value, f": {job.reason}" if job.reason else "")
 
     def close(self, timeout: float = 5.0) -> None:

@@ -419,6 +419,59 @@ def decode_request(data: bytes, *, operations: tuple[str, ...] = OPERATIONS) -> 
     return Request(Operation(op), rid, body)
 
 
+@dataclass(frozen=True)
+class StopRequest:
+    """A stop read leniently (:func:`read_stop`): it is obeyed first, and what was malformed is only warned
+    about (docs/robot-protocol.md, section 7)."""
+
+    id: str
+    body: Any
+    warnings: tuple[str, ...]
+
+
+def read_stop(data: bytes, *, anything: bool = False) -> StopRequest | None:
+    """``data`` as a stop, whatever its envelope: its id ('' if unreadable), body and the warnings about
+    its protocol, version, id and body. None if it is not a map whose op is 'stop', unless ``anything``
+    (the stop socket, where every message from an allowed key is a stop)."""
+    try:
+        message = unpack(data)
+    except RobotError:
+        message = None
+    if not isinstance(message, dict) or not is_value(message.get("op"), Operation.STOP.value):
+        if not anything:
+            return None
+        op = message.get("op") if isinstance(message, dict) else None
+        what = "not a msgpack map" if not isinstance(message, dict) else f"op {op!r:.40}, not 'stop'"
+        return StopRequest(
+            request_id_of(data),
+            {},
+            (f"the message was {what}: the stop socket obeys every message as a stop",),
+        )
+    warnings = []
+    if not is_value(message.get("protocol"), PROTOCOL):
+        warnings.append(f"field protocol must be {PROTOCOL!r}, got {message.get('protocol')!r:.40}")
+    if not is_value(message.get("version"), PROTOCOL_VERSION):
+        warnings.append(f"version {message.get('version')!r:.40}, this server speaks {PROTOCOL_VERSION}")
+    rid = message.get("id")
+    if not isinstance(rid, str) or not 0 < len(rid) <= 128:
+        warnings.append(f"field id must be a non-empty string of at most 128 characters, got {rid!r:.40}")
+        rid = ""
+    body = message.get("body", {})
+    if not isinstance(body, dict):
+        warnings.append(f"field body must be a map, got {type(body).__name__}")
+    return StopRequest(rid, body, tuple(warnings))
+
+
+def stop_client(body: Any, peer: str) -> tuple[str, str | None]:
+    """The name a stop gives in ``body.client`` (1-128 characters), or ``peer`` and a warning why not."""
+    name = body.get("client") if isinstance(body, dict) else None
+    if name is None:
+        return peer, None
+    if isinstance(name, str) and 0 < len(name) <= 128:
+        return name, None
+    return peer, f"field body.client must be a string of 1-128 characters, got {name!r:.40}"
+
+
 def encode_reply(request_id: str, body: dict | None = None, error: RobotError | None = None) -> bytes:
     message: dict[str, Any] = {"protocol": PROTOCOL, "version": PROTOCOL_VERSION, "id": request_id}
     if error is None:

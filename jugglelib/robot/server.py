@@ -60,8 +60,10 @@ from jugglelib.robot.protocol import (
     parse_trajectory,
     read_float,
     read_joint_vector,
+    read_stop,
     read_str,
     request_id_of,
+    stop_client,
     trajectory_hash,
 )
 from jugglelib.robot.transport import HeldReply, Transport
@@ -99,6 +101,9 @@ class RobotServer:
         self.latch = Latch()
         self.worker = Worker(backend, config.tracking_limit, self._job_finished)
         self._lease: Lease | None = None
+        # Orders every stop against every submission: a stop latches and aborts the active job under it,
+        # and a job is submitted under it only after the latch is checked once more (_submit).
+        self._motion = threading.Lock()
         self._moves = 0
         self._shutdown = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -166,6 +171,11 @@ class RobotServer:
 
     def _dispatch(self, frames: list[zmq.Frame]) -> None:
         send = self.transport.send
+        stop = read_stop(frames[-1].bytes)
+        if stop is not None:  # obeyed first, whatever its envelope, body or socket type (DEALER or REQ)
+            reply = self._stop_request(stop.body, self.transport.peer_name(frames[-1]), stop.warnings)
+            send(frames[0].bytes, *[f.bytes for f in frames[1:-1]], encode_reply(stop.id, reply))
+            return
         if len(frames) != 2:  # [identity, several frames]: not one request (a REQ socket adds an empty one)
             error = BadRequestError(
                 f"a request is one frame (one send on a DEALER socket), got {len(frames) - 1} frames; "
@@ -223,8 +233,7 @@ class RobotServer:
             f"the controlling client {lease.holder!r} was lost (no heartbeat for {self.config.lease_ttl:g} s)"
         )
         if active is not None and self.config.abort_on_client_loss:
-            active.abort.abort(lost)
-            self.latch.trip(StopSource.CLIENT_LOST, lost, self.backend.state().time, active.id)
+            self._latch_and_abort(StopSource.CLIENT_LOST, lost)
         if active is None or self.config.abort_on_client_loss:
             self.backend.hold()
         log.warning(
@@ -379,8 +388,12 @@ class RobotServer:
     # ---- motion -------------------------------------------------------------------------------------
 
     def _submit(self, job: Job) -> None:
-        self.jobs.add(job)
-        self.worker.submit(job)
+        """Submit ``job``, checking the robot once more under the motion lock: a stop that came during the
+        checks before (they take tens of ms) refuses it here, and one that comes after finds it active."""
+        with self._motion:
+            self._require_operational()
+            self.jobs.add(job)
+            self.worker.submit(job)
 
     def _op_move_to(self, body: dict, peer: str) -> HeldReply:
         wait = self._wait(body)
@@ -482,14 +495,26 @@ class RobotServer:
     def _op_stop(self, body: dict, peer: str) -> dict:
         return self._stop_request(body, peer)
 
-    def _stop_request(self, body: dict, peer: str) -> dict:
-        """A stop from any allowed client (main or stop socket): abort, hold and latch."""
-        reason = f"stop requested by {read_str(body, 'client', default=peer, max_length=128)} ({peer})"
-        active = self.worker.active
-        self.latch.trip(
-            StopSource.STOP, reason, self.backend.state().time, None if active is None else active.id
-        )
-        return self._stop_motion(reason)
+    def _stop_request(self, body: object, peer: str, warnings: tuple[str, ...] = ()) -> dict:
+        """A stop from any allowed client (main or stop socket): latch, abort and hold first, whatever the
+        body holds; a malformed ``client`` name is replaced by the peer's and answered with a warning."""
+        name, warning = stop_client(body, peer)
+        reason = f"stop requested by {name} ({peer})"
+        self._latch_and_abort(StopSource.STOP, reason)
+        reply = self._stop_motion(reason)
+        warnings = (*warnings, *([warning] if warning else []))
+        if warnings:
+            reply["warnings"] = list(warnings)
+            log.warning("stop obeyed; its request was malformed: %s", "; ".join(warnings))
+        return reply
+
+    def _latch_and_abort(self, source: StopSource, reason: str) -> None:
+        """Latch, then abort the active job, under the motion lock: no job can be submitted in between."""
+        with self._motion:
+            active = self.worker.active
+            self.latch.trip(source, reason, self.backend.state().time, None if active is None else active.id)
+            if active is not None:
+                active.abort.abort(reason)
 
     def _stop_motion(self, reason: str, wait: float = 0.5) -> dict:
         active = self.worker.active

@@ -109,7 +109,8 @@ class SimBackend(RobotBackend):
             self._data.qpos[self._layout.arm_qpos] = q
         mujoco.mj_forward(self._model, self._data)
         self._hold_q = self._arm_q().copy()
-        self._hold_requested = False
+        self._hold_requested = False  # a hold came during the run in progress
+        self._running = False
         self._snapshot = JointState(0.0, self._arm_q().copy(), self._arm_qd().copy())
 
     # ---- state --------------------------------------------------------------------------------------
@@ -134,8 +135,13 @@ class SimBackend(RobotBackend):
         return self._fault
 
     def hold(self) -> None:
+        """Hold where the arm is: at once between runs; during a run, the run aborts at its next step. A
+        run never clears a hold it has not seen (a hold before it starts applies to the idle arm)."""
         with self._lock:
-            self._hold_requested = True
+            if self._running:
+                self._hold_requested = True
+            else:
+                self._hold_q = self._snapshot.q.copy()
 
     # ---- stepping -----------------------------------------------------------------------------------
 
@@ -156,9 +162,6 @@ class SimBackend(RobotBackend):
 
     def _hold_target(self) -> np.ndarray:
         with self._lock:
-            if self._hold_requested:
-                self._hold_requested = False
-                self._hold_q = self._snapshot.q.copy()
             return self._hold_q
 
     def idle(self, seconds: float) -> None:
@@ -230,6 +233,17 @@ class SimBackend(RobotBackend):
         tracking_limit: float,
         rollout: RolloutKey | None = None,
     ) -> RunLog:
+        with self._lock:
+            self._running = True  # from now on a hold aborts this run
+        try:
+            return self._run(reference, abort, tracking_limit, rollout)
+        finally:
+            with self._lock:
+                self._running = self._hold_requested = False
+
+    def _run(
+        self, reference: Reference, abort: AbortSignal, tracking_limit: float, rollout: RolloutKey | None
+    ) -> RunLog:
         if self._fault is not None:
             raise RobotFault(self._fault)
         held, release_time, torques = 0, None, None
@@ -247,8 +261,6 @@ class SimBackend(RobotBackend):
         ball_steps = np.arange(0, n, self._ball_every) if rollout is not None else np.arange(0)
         ball_log = np.empty((len(ball_steps), 2, 3))
         aborted = None
-        with self._lock:
-            self._hold_requested = False
         sink = self._ball_sink if rollout is not None else None
         if sink is not None:
             sink.start(self._balls_now(balls))
@@ -285,7 +297,6 @@ class SimBackend(RobotBackend):
             sink.end()
         self._check_warnings()
         with self._lock:
-            self._hold_requested = False
             self._hold_q = self._arm_q().copy() if aborted else q_ref[done - 1].copy()
         self._publish()
         t = np.arange(done) * reference.dt

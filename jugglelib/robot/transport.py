@@ -25,17 +25,11 @@ from jugglelib.robot import keys
 from jugglelib.robot.config import ServerConfig, bind_address
 from jugglelib.robot.protocol import (
     MAX_MESSAGE_BYTES,
-    PROTOCOL,
     STATE_TOPIC,
-    BadRequestError,
-    Operation,
-    RobotError,
     ServerError,
     encode_reply,
-    is_value,
     pack,
-    request_id_of,
-    unpack,
+    read_stop,
 )
 
 log = logging.getLogger("jugglelib.robot.server")
@@ -166,9 +160,13 @@ class Transport:
     # ---- stop socket and state stream (each in its own thread) --------------------------------------
 
     def serve_stops(
-        self, stop: Callable[[dict, str], dict], hold: Callable[[], None], shutdown: threading.Event
+        self,
+        stop: Callable[[object, str, tuple[str, ...]], dict],
+        hold: Callable[[], None],
+        shutdown: threading.Event,
     ) -> None:
-        """Answer ``stop`` on the stop socket (whatever the request's version) until ``shutdown``."""
+        """Obey every message on the stop socket as a stop (DEALER or REQ framing, any version, any body:
+        :func:`~jugglelib.robot.protocol.read_stop`) until ``shutdown``; the reply lists what was malformed."""
         poller = zmq.Poller()
         poller.register(self.stop_socket, zmq.POLLIN)
         while not shutdown.is_set():
@@ -178,29 +176,19 @@ class Transport:
                 frames = self.stop_socket.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 continue
-            if len(frames) != 2:
-                continue
-            data = frames[1].bytes
+            request = read_stop(frames[-1].bytes, anything=True)
             try:
-                message = unpack(data)
-                if (
-                    not isinstance(message, dict)
-                    or not is_value(message.get("protocol"), PROTOCOL)
-                    or not is_value(message.get("op"), Operation.STOP.value)
-                ):
-                    raise BadRequestError("the stop socket serves only op 'stop'")
-                body = message.get("body") if isinstance(message.get("body"), dict) else {}
-                reply = encode_reply(request_id_of(data), stop(body, self.peer_name(frames[1])))
-            except RobotError as exc:
-                reply = encode_reply(request_id_of(data), error=exc)
+                reply = encode_reply(
+                    request.id, stop(request.body, self.peer_name(frames[-1]), request.warnings)
+                )
             except Exception as exc:
                 log.exception("error on the stop socket")
                 hold()
                 reply = encode_reply(
-                    request_id_of(data), error=ServerError(f"stop: {exc!r} (the arm was told to hold)")
+                    request.id, error=ServerError(f"stop: {exc!r} (the arm was told to hold)")
                 )
-            try:
-                self.stop_socket.send_multipart([frames[0].bytes, reply], zmq.NOBLOCK)
+            try:  # a REQ's empty delimiter frame (and any other envelope) goes back before the reply
+                self.stop_socket.send_multipart([f.bytes for f in frames[:-1]] + [reply], zmq.NOBLOCK)
             except zmq.ZMQError:
                 pass
 
