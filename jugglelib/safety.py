@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jugglelib.policy import JugglingPolicy
-from jugglelib.validate import InputError
+from jugglelib.validate import InputError, apart
 from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
 
 QUANTITIES = ("position", "velocity", "acceleration")
@@ -138,14 +138,15 @@ class Violation:
                 f"{self.limit:.6g} s (starts at t = {self.time:.4f} s)"
             )
         relation = "below the lower limit" if self.value < self.limit else "above the limit"
+        value, limit = apart(self.value, self.limit)
         if self.quantity != "position":
             relation = "exceeds the limit"
             return (
-                f"{self.joint} {self.quantity} |{self.value:.6g}| {unit} {relation} {self.limit:.6g} {unit} "
+                f"{self.joint} {self.quantity} |{value}| {unit} {relation} {limit} {unit} "
                 f"in segment {self.segment} at t = {self.time:.4f} s"
             )
         return (
-            f"{self.joint} position {self.value:.6g} {unit} is {relation} {self.limit:.6g} {unit} "
+            f"{self.joint} position {value} {unit} is {relation} {limit} {unit} "
             f"(joint range with margin) in segment {self.segment} at t = {self.time:.4f} s"
         )
 

@@ -60,6 +60,22 @@ def _bounds(minimum: Any, maximum: Any, above: Any) -> str:
     return (" " + " and ".join(parts)) if parts else ""
 
 
+def apart(value: float, limit: float, digits: int = 6) -> tuple[str, str]:
+    """``value`` and ``limit`` printed with ``digits`` significant digits, or with as many more as it takes
+    for two different numbers to read differently (6.000001 against 6, not 6 against 6).
+
+    >>> apart(6.0000012, 6.0)
+    ('6.000001', '6')
+    >>> apart(125.8, 125.0, 4)
+    ('125.8', '125')
+    """
+    for precision in range(digits, 18):
+        shown = f"{value:.{precision}g}", f"{limit:.{precision}g}"
+        if shown[0] != shown[1] or value == limit:
+            return shown
+    return shown
+
+
 def integer(
     value: Any,
     name: str,

@@ -130,3 +130,21 @@ def test_the_copy_check_sees_a_home_made_check(tmp_path):
     )
     assert own_bool_checks(probe) == [3, 5]
     assert len(CHECKED) > 30 and (PACKAGE / "validate.py") not in CHECKED
+
+
+@given(
+    st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False),
+    st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False),
+)
+def test_apart_prints_two_different_numbers_differently(value, limit):
+    shown = validate.apart(value, limit)
+    assert (shown[0] != shown[1]) == (value != limit)
+    assert float(shown[0]) == pytest.approx(value, rel=1e-5, abs=1e-300)
+
+
+def test_a_violation_message_shows_the_excess():
+    """A velocity a hair over the limit must not read '|6| rad/s exceeds the limit 6 rad/s'."""
+    from jugglelib.safety import Violation
+
+    text = Violation("elbow", "stroke_1->stroke_2", "velocity", 6.0 + 3e-9, 6.0, 0.25).describe()
+    assert "|6.000000003| rad/s exceeds the limit 6 rad/s" in text

@@ -49,7 +49,7 @@ from jugglelib import spline
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import funnel
 from jugglelib.sim.model import SCENE_PATH, SEAT_SITE, controls
-from jugglelib.validate import InputError, float_array, positive
+from jugglelib.validate import InputError, apart, float_array, positive
 from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
 
 #: m, the clearance kept between the moving parts and the surroundings along the reference: jugglelib's
@@ -123,14 +123,16 @@ class FeasibilityViolation:
 
     def describe(self) -> str:
         if self.quantity == "torque":
+            value, limit = apart(self.value, self.limit, 4)
             return (
-                f"{self.joint} torque |{self.value:.4g}| N m exceeds the limit {self.limit:.4g} N m at "
+                f"{self.joint} torque |{value}| N m exceeds the limit {limit} N m at "
                 f"t = {self.time:.3f} s (the PD command along the arm's response)"
             )
         a, b = self.bodies
+        value, limit = apart(self.value, self.limit, 4)
         return (
-            f"clearance between the {a} and the {b} is {self.value:.4f} m, less than the margin "
-            f"{self.limit:.4g} m at t = {self.time:.3f} s"
+            f"clearance between the {a} and the {b} is {value} m, less than the margin "
+            f"{limit} m at t = {self.time:.3f} s"
         )
 
 
