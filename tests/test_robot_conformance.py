@@ -8,6 +8,7 @@ import sys
 
 import pytest
 import zmq.auth
+from broken_servers import BROKEN
 from robot_helpers import serving
 
 from jugglelib.robot import conformance, keys
@@ -15,7 +16,6 @@ from jugglelib.robot.client import Credentials
 from jugglelib.robot.local import LocalServer
 from jugglelib.robot.server import RobotServer
 from jugglelib.robot.sim_backend import SimBackend
-from jugglelib.robot.transport import ZAP_DOMAIN, Transport
 
 
 def _conformance(server, *extra):
@@ -35,7 +35,7 @@ def _rows(output: str) -> dict[str, tuple[str, str]]:
 
 @pytest.mark.slow
 def test_the_twin_passes_the_whole_suite_with_motion():
-    with LocalServer(fast=True, args=["--lease-ttl", "1.0"]) as server:
+    with LocalServer(fast=True, args=["--lease-ttl", "1.0", "--tracking-limit", "0.25"]) as server:
         done = _conformance(server, "--motion")
     assert done.returncode == 0, done.stdout + done.stderr
     rows = _rows(done.stdout)
@@ -62,36 +62,6 @@ def test_by_default_nothing_moves_and_the_server_is_left_unlatched():
 # ---- broken servers fail it, each naming the rule it breaks ---------------------------------------------
 
 
-class IgnoresKeys(RobotServer):
-    """Runs every execute, even a key it already ran."""
-
-    def __init__(self, backend, config):
-        super().__init__(backend, config)
-        self.jobs.replay_of = lambda key: None
-
-
-class DoesNotLatch(RobotServer):
-    """Aborts and holds on a stop, but motion may follow at once (protocol version 1's stop)."""
-
-    def __init__(self, backend, config):
-        super().__init__(backend, config)
-        self.latch.trip = lambda *args, **kwargs: False
-
-
-class AnswersStrangers(RobotServer):
-    """Encrypts, but lets any CURVE key in: its allow-list is ignored."""
-
-    class _Transport(Transport):
-        def _authenticate(self):
-            secret = super()._authenticate()
-            self._auth.configure_curve(domain=ZAP_DOMAIN.decode(), location=zmq.auth.CURVE_ALLOW_ANY)
-            return secret
-
-    def __init__(self, backend, config):
-        super().__init__(backend, config)
-        self.transport = self._Transport(config)
-
-
 @pytest.fixture(scope="module")
 def key_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("keys")
@@ -99,45 +69,64 @@ def key_folder(tmp_path_factory):
     return folder
 
 
-@pytest.mark.parametrize(
-    "server_class, rule, message, motion",
-    [
-        (IgnoresKeys, "a replayed key never moves the robot twice", "ran again: the robot moved twice", True),
-        (DoesNotLatch, "a stop latches until the lease holder acknowledges", "a stop must latch", False),
-        (
-            AnswersStrangers,
-            "a client with an unknown CURVE key gets nothing",
-            "the server answers strangers",
-            False,
-        ),
-    ],
-    ids=["ignores-keys", "no-latch", "answers-strangers"],
-)
-def test_a_broken_server_fails_the_rule_it_breaks(key_folder, server_class, rule, message, motion):
+def _run(key_folder, server_class, rule, motion):
     settings = {
         "insecure": False,
         "server_secret": key_folder / "server.key_secret",
         "allowed_keys": key_folder / keys.ALLOWED_DIR,
         "lease_ttl": 1.0,
+        **getattr(server_class, "settings", {}),
     }
-    with serving(SimBackend(speed=math.inf, noise=None), server_class, **settings) as server:
-        results = conformance.run(
+    speed = 1.0 if getattr(server_class, "paced", False) else math.inf
+    with serving(SimBackend(speed=speed, noise=None), server_class, **settings) as server:
+        return conformance.run(
             server.endpoints["endpoint"],
             Credentials.from_folder(key_folder),
             motion=motion,
             select=lambda title: title == rule or title.startswith("get_state"),
         )
+
+
+def test_every_rule_a_broken_server_names_exists():
+    titles = {title for title, *_ in conformance._RULES}
+    assert {server.rule for server in BROKEN} <= titles
+    assert len(BROKEN) >= 10
+
+
+@pytest.mark.parametrize("server_class", BROKEN, ids=lambda cls: cls.__name__)
+def test_a_broken_server_fails_the_rule_it_breaks(key_folder, server_class):
+    results = _run(key_folder, server_class, server_class.rule, server_class.motion)
     outcome = {check.rule: check for check in results}
-    assert outcome[rule].outcome == "fail" and message in outcome[rule].note, conformance.table(results)
+    check = outcome[server_class.rule]
+    assert check.outcome == "fail" and server_class.message in check.note, conformance.table(results)
     assert not conformance.passed(results)
-    with serving(SimBackend(speed=math.inf, noise=None), **settings) as server:  # the same rule, unbroken
-        results = conformance.run(
-            server.endpoints["endpoint"],
-            Credentials.from_folder(key_folder),
-            motion=motion,
-            select=lambda title: title == rule or title.startswith("get_state"),
-        )
-    assert conformance.passed(results) and {c.rule: c for c in results}[rule].outcome == "pass"
+
+
+@pytest.mark.parametrize(
+    "rule",
+    sorted({(server.rule, server.motion) for server in BROKEN}),
+    ids=lambda rule: rule[0][:40],
+)
+def test_the_rules_pass_the_unbroken_server(key_folder, rule):
+    """The same rules against the reference server with the same settings (fast twin): they pass."""
+    title, motion = rule
+
+    class Unbroken(RobotServer):
+        settings = {"tracking_limit": 0.25}
+
+    results = _run(key_folder, Unbroken, title, motion)
+    assert conformance.passed(results), conformance.table(results)
+    assert {c.rule: c for c in results}[title].outcome == "pass"
+
+
+@pytest.mark.slow
+def test_the_paced_twin_passes_the_whole_suite_with_motion():
+    with LocalServer(fast=False, args=["--tracking-limit", "0.25"]) as server:
+        done = _conformance(server, "--motion")
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = _rows(done.stdout)
+    skipped = [rule for rule, (result, _) in rows.items() if result == "skip"]
+    assert skipped == ["robot_fault and internal are answered as documented"], done.stdout
 
 
 def test_a_server_that_does_not_answer_fails_in_bounded_time(key_folder):

@@ -16,6 +16,7 @@ check) is skipped with the reason.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import uuid
@@ -39,6 +40,7 @@ from jugglelib.robot.protocol import (
     RESULTS_KEPT,
     STATE_TOPIC,
     ErrorCode,
+    Operation,
     RolloutKey,
     ServerInfo,
     encode_request,
@@ -49,6 +51,15 @@ from jugglelib.robot.protocol import (
 
 Outcome = Literal["pass", "fail", "skip"]
 SILENCE = 1.0  # s: how long a refused client is listened to for a reply that must not come
+LATCH_HOLD = 5.0  # s: how long a latched stop is watched, through lease changes, for clearing by itself
+STOP_REPLY = 1.0  # s: a stop's reply bound: it waits up to 0.5 s for the job to confirm (section 7), + slack
+AT_REST = 0.05  # rad/s: the arm is at rest (the start check's velocity tolerance in the reference server)
+REST_WITHIN = 2.0  # s after a stop's reply by which the arm must be at rest (the PD settles in ~0.3 s)
+RATE_BAND = (0.8, 1.25)  # the state stream's measured rate against state_rate
+#: versions a server of version 2 must refuse: the neighbours, extremes, other types, none at all
+_MISSING = object()
+WRONG_VERSIONS = (0, 1, PROTOCOL_VERSION + 1, 255, -1, 2**40, True, False, float(PROTOCOL_VERSION))
+WRONG_VERSIONS += (str(PROTOCOL_VERSION), None, _MISSING)
 #: ServerInfo fields (section 4) every hello reply must carry
 _INFO_FIELDS = tuple(ServerInfo.__dataclass_fields__)
 _STATE_FIELDS = ("time", "q", "qd", "mode", "job", "fault", "executions", "lease_holder", "seq", "wall_time")
@@ -239,6 +250,37 @@ class Suite:
         finally:
             peer.close()
 
+    def abandon(self) -> str | None:
+        """Stop renewing the lease without releasing it, so that it lapses; returns its id."""
+        lease, self.lease = self.lease, None
+        if lease is not None:
+            self._beating.set()
+            self._beat.join(timeout=2 * self.timeout)
+        return lease
+
+    def wait_for(self, condition: Callable[[dict], bool], timeout: float, what: str) -> dict:
+        """Poll get_state until ``condition(state)``; Failed naming ``what`` after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not condition(state := self.state()):
+            _expect(time.monotonic() < deadline, f"{what} did not happen within {timeout:g} s")
+            time.sleep(0.01)
+        return state
+
+    def lapse(self, lease: str) -> float:
+        """Wait until ``lease`` (no longer renewed) has lapsed; returns the s it took after now."""
+        start, ttl = time.monotonic(), float(self.info["lease_ttl"])
+        self.wait_for(lambda state: state["lease_holder"] is None, ttl + 2.0, "the lease's lapse")
+        return time.monotonic() - start
+
+    @property
+    def paced(self) -> bool:
+        """The robot runs in real time (a robot, a paced twin): motion lasts as long as it says."""
+        return self.info.get("speed") is not None
+
+    def long_duration(self) -> float:
+        """s of a rollout that is still running when the next requests arrive: 3 s paced, 30 s unpaced."""
+        return min(3.0 if self.paced else 30.0, float(self.info["max_duration"]))
+
     def stop(self, peer: Peer | None = None) -> dict:
         return (peer or self.main).ok("stop", {"client": self.name})
 
@@ -275,10 +317,28 @@ class Suite:
     def at_start(self) -> None:
         self.move_to(self.policy.start_position)
 
-    def execute(self, duration: float, key: RolloutKey | None = None) -> dict:
-        key = key or self.key(duration)
-        body = self.execute_body(key, duration)
+    def execute(self, duration: float, key: RolloutKey | None = None, policy=None) -> dict:
+        key = key or self.key(duration, policy)
+        body = self.execute_body(key, duration, policy=policy)
         return self.finish(self.main.ok("execute", body, timeout=MAX_WAIT + self.timeout))
+
+    def start_job(self, op: str, body: dict) -> str:
+        """Send a motion request with wait 0; returns its job id (Failed if refused)."""
+        return self.main.ok(op, {**body, "lease_id": self.acquire(), "wait": 0.0})["job_id"]
+
+    def messages(self, seconds: float) -> list[tuple[float, dict]]:
+        """The state stream for ``seconds`` s: (local time.monotonic() of receipt, RobotState map)."""
+        received = []
+        with self.subscription() as sub:
+            _expect(sub.poll(int(1000 * (seconds + 2.0))), "no state message arrived")
+            end = time.monotonic() + seconds
+            while (remaining := end - time.monotonic()) > 0 and sub.poll(int(1000 * remaining)):
+                frames = sub.recv_multipart()
+                _expect(
+                    len(frames) == 2 and frames[0] == STATE_TOPIC, "a state message is [b'state', RobotState]"
+                )
+                received.append((time.monotonic(), unpack(frames[1])))
+        return received
 
     def executions(self) -> int:
         return int(self.state()["executions"])
@@ -296,6 +356,53 @@ class Suite:
             yield sock
         finally:
             sock.close(linger=0)
+
+
+# ---- the suite's patterns ----------------------------------------------------------------------------------
+
+
+def _stroke(policy: JugglingPolicy, first, durations, second=None, velocities=None) -> JugglingPolicy:
+    """``policy`` with its first stroke via point at ``first`` (the second at ``second``, default the
+    start) and the stroke's durations ``durations`` (s): the rest of the pattern unchanged."""
+    positions = np.array(policy.stroke_positions, dtype=float)
+    positions[0] = first
+    positions[1] = policy.start_position if second is None else second
+    return dataclasses.replace(
+        policy,
+        stroke_positions=positions,
+        stroke_velocities=np.zeros_like(positions) if velocities is None else velocities,
+        stroke_durations=durations,
+    )
+
+
+def too_fast(policy: JugglingPolicy) -> JugglingPolicy:
+    """The cycle twice as fast: four times the acceleration, outside the joint boxes."""
+    theta = policy.to_vector()
+    theta[15:17] *= 0.5
+    return policy.from_vector(theta)
+
+
+def too_strong(policy: JugglingPolicy) -> JugglingPolicy:
+    """Inside the joint boxes, but too strong: shoulder pitch and elbow 0.399 rad out and back in 0.1 s
+    each (under 6 rad/s and 300 rad/s^2); the PD command on the shoulder pitch peaks near 167 N m against
+    its 125 N m (the reference server's model of the arm)."""
+    first = policy.start_position + np.array([0.0, 0.399, 0.0, 0.399])
+    return _stroke(policy, first, [0.1, 0.1, 0.4, 0.1])
+
+
+def too_close(policy: JugglingPolicy) -> JugglingPolicy:
+    """Inside the joint boxes, but the funnel goes through the table: a stroke via point with the
+    shoulder pitch at 1.95 rad and the elbow at 3.0 rad (0.11 m inside the table in the reference model)."""
+    first = np.array([policy.start_position[0], 1.95, 0.0, 3.0])
+    return _stroke(policy, first, [0.8, 0.8, 0.4, 0.1])
+
+
+def lagging(policy: JugglingPolicy) -> Iterator[JugglingPolicy]:
+    """Safe patterns that make the PD arm lag more and more: a shoulder-yaw swing out and back of up to
+    0.399 rad in 0.1 s each (a predicted lag of up to 0.31 rad in the reference model)."""
+    for swing in (0.399, 0.36, 0.32):
+        first = policy.start_position + np.array([swing, 0.0, 0.0, 0.0])
+        yield _stroke(policy, first, [0.1, 0.1, 0.4, 0.1])
 
 
 # ---- hello, envelope, version ----------------------------------------------------------------------
@@ -322,13 +429,39 @@ def _envelope(s: Suite) -> None:
     _expect(reply.get("id") == rid and reply.get("ok") is True, "reply id or ok")
 
 
-@rule("another version is refused with version_mismatch", "2")
-def _version(s: Suite) -> None:
-    for version in (PROTOCOL_VERSION + 1, True, float(PROTOCOL_VERSION)):
-        error = s.main.refused("get_state", {}, ErrorCode.VERSION_MISMATCH, version=version)
-        details = error["details"]
-        _expect(details.get("server_version") == PROTOCOL_VERSION, f"details.server_version for {version!r}")
-        _expect("client_version" in details, "details.client_version missing")
+def _versioned(op: str, version) -> bytes:
+    message = {"protocol": PROTOCOL, "version": version, "id": f"v-{op}", "op": op, "body": {}}
+    if version is _MISSING:
+        del message["version"]
+    return pack(message)
+
+
+@rule("every other version is refused with version_mismatch, by every operation", "2")
+def _version(s: Suite) -> str:
+    leases = []
+    try:
+        for op in (o.value for o in Operation if o != Operation.STOP):  # stop: obeyed whatever its version
+            for version in WRONG_VERSIONS:
+                shown = "no version" if version is _MISSING else f"version {version!r}"
+                reply = s.main.exchange(_versioned(op, version), what=f"{op} of {shown}")
+                if reply.get("ok") is True and op == "acquire":
+                    leases.append((reply.get("body") or {}).get("lease_id"))
+                error = reply.get("error") if reply.get("ok") is False else None
+                _expect(
+                    error is not None and error.get("code") == ErrorCode.VERSION_MISMATCH,
+                    f"{op} of {shown} must be refused with version_mismatch, got "
+                    f"{'ok' if error is None else error.get('code')}",
+                )
+                details = error.get("details") or {}
+                _expect(
+                    details.get("server_version") == PROTOCOL_VERSION, f"details.server_version ({shown})"
+                )
+                _expect("client_version" in details, f"details.client_version missing ({shown})")
+    finally:
+        for lease in leases:
+            s.main.call("release", {"lease_id": lease})
+    count = sum(1 for o in Operation if o != Operation.STOP) * len(WRONG_VERSIONS)
+    return f"{count} requests"
 
 
 @rule("malformed requests get bad_request", "2, 8")
@@ -391,7 +524,17 @@ def _get_state(s: Suite) -> str:
     return f"mode {state['mode']}"
 
 
-@rule("validate checks without moving", "4")
+def _figures_say_unsafe(figures: dict) -> list[str]:
+    """What a ValidationReport's own figures say is broken: torque over its limit, clearance under its margin."""
+    broken = []
+    if np.any(np.abs(np.asarray(figures["torque_peak"])) > np.asarray(figures["torque_limit"])):
+        broken.append("torque")
+    if figures["clearance"] < figures["clearance_margin"]:
+        broken.append("clearance")
+    return broken
+
+
+@rule("validate checks without moving: joint boxes, torque and clearance", "4")
 def _validate(s: Suite) -> str:
     before = s.state()
     body = s.main.ok("validate", {"trajectory": trajectory_document(s.policy, 1.0)})
@@ -402,21 +545,34 @@ def _validate(s: Suite) -> str:
     _expect(
         body["trajectory_hash"] == expected, "trajectory_hash differs from the canonical hash (section 3)"
     )
-    theta = s.policy.to_vector()
-    theta[15:17] *= 0.5  # the cycle twice as fast: four times the acceleration
-    unsafe = s.main.ok("validate", {"trajectory": trajectory_document(s.policy.from_vector(theta), 1.0)})
+    unsafe = s.main.ok("validate", {"trajectory": trajectory_document(too_fast(s.policy), 1.0)})
     _expect(
         unsafe["safe"] is False and unsafe["violations"], "a pattern at four times the acceleration is safe"
     )
     s.main.refused(
         "validate", {"trajectory": {"policy": s.policy.to_dict(), "duration": -1.0}}, ErrorCode.BAD_TRAJECTORY
     )
-    _expect(s.state()["executions"] == before["executions"], "validate ran something")
     figures = body.get("feasibility")
+    notes = []
+    if figures:
+        for what, pattern in (("torque", too_strong(s.policy)), ("clearance", too_close(s.policy))):
+            report = s.main.ok("validate", {"trajectory": trajectory_document(pattern, 1.5)})
+            broken = _figures_say_unsafe(report.get("feasibility") or figures)
+            if what not in broken:  # this server's limits or model let it pass: nothing to compare
+                notes.append(f"its {what} pattern passes this server's figures")
+                continue
+            _expect(
+                report["safe"] is False and any(what in v for v in report["violations"]),
+                f"validate calls a pattern safe whose own figures break the {what} limit: {report['violations'][:2]}",
+            )
+    _expect(s.state()["executions"] == before["executions"], "validate ran something")
     if figures:
         j = int(np.argmax(np.asarray(figures["torque_peak"]) / np.asarray(figures["torque_limit"])))
-        return f"peak torque {figures['torque_peak'][j]:.0f} N m, clearance {figures['clearance']:.3f} m"
-    return "no torque or clearance figures (the server has no model)"
+        notes.insert(
+            0, f"peak torque {figures['torque_peak'][j]:.0f} N m, clearance {figures['clearance']:.3f} m"
+        )
+        return "; ".join(notes)
+    return "no torque or clearance figures (the server has no model): joint boxes only"
 
 
 @rule("result of an unknown job is unknown_job; wait is bounded", "1, 4")
@@ -429,7 +585,22 @@ def _unknown(s: Suite) -> None:
 # ---- the lease --------------------------------------------------------------------------------------
 
 
-@rule("acquire, heartbeat, release; a second client is refused", "5")
+def _stranger_requests(s: Suite, lease: str) -> list[tuple[str, dict]]:
+    """Every request that needs the lease, from someone with another ``lease`` id: none can move the arm
+    on a server that refuses them, and none of the motion ones can on a server that checks the lease
+    before the body (section 4): move_to goes where the arm is, execute carries no key."""
+    here = np.asarray(s.state()["q"], dtype=float)
+    return [
+        ("heartbeat", {"lease_id": lease}),
+        ("release", {"lease_id": lease}),
+        ("hold", {"lease_id": lease}),
+        ("acknowledge", {"lease_id": lease}),
+        ("move_to", {"lease_id": lease, "q": here}),
+        ("execute", {"lease_id": lease}),
+    ]
+
+
+@rule("acquire, heartbeat, release; every lease operation from a stranger is lease_held", "5")
 def _lease(s: Suite) -> None:
     lease = s.acquire()
     _expect(isinstance(lease, str) and lease, "acquire gave no lease_id")
@@ -437,46 +608,112 @@ def _lease(s: Suite) -> None:
     try:
         error = other.refused("acquire", {"client": "second"}, ErrorCode.LEASE_HELD)
         _expect("holder" in error["details"] and "expires_in" in error["details"], "lease_held details")
-        other.refused("heartbeat", {"lease_id": "not-the-lease"}, ErrorCode.LEASE_HELD)
-        other.refused("hold", {"lease_id": "not-the-lease"}, ErrorCode.LEASE_HELD)
+        for op, body in _stranger_requests(s, "not-the-lease"):
+            other.refused(op, body, ErrorCode.LEASE_HELD)
     finally:
         other.close()
     _expect(s.main.ok("heartbeat", {"lease_id": lease}).get("ttl") == s.info["lease_ttl"], "heartbeat ttl")
-    _expect(s.state()["lease_holder"], "get_state shows no lease holder")
+    _expect(s.state()["lease_holder"], "get_state shows no lease holder: a stranger's release took it")
     s.release()
     s.main.refused("heartbeat", {"lease_id": lease}, ErrorCode.LEASE_LOST)
     _expect(s.state()["lease_holder"] is None, "the released lease is still shown")
 
 
-@rule("a lease lapses after lease_ttl without a heartbeat", "5")
+@rule("with no lease held, every lease operation is lease_lost", "5")
+def _no_lease(s: Suite) -> None:
+    s.release()
+    for op, body in _stranger_requests(s, "made-up-" + uuid.uuid4().hex[:8]):
+        s.main.refused(op, body, ErrorCode.LEASE_LOST)
+    _expect(s.state()["lease_holder"] is None, "a request with a made-up lease took the lease")
+
+
+@rule("a lease lasts lease_ttl after its last renewal, and no longer", "5")
 def _lapse(s: Suite) -> str:
     ttl = float(s.info["lease_ttl"])
     if ttl > 30:
         raise Skipped(f"lease_ttl {ttl:g} s: too long to wait for")
+    s.release()
+
+    def held_until(since: float, what: str) -> None:
+        """The server granted or renewed it no earlier than ``since``: held for 0.8 ttl after."""
+        while (elapsed := time.monotonic() - since) < 0.8 * ttl:
+            _expect(
+                s.state()["lease_holder"] is not None,
+                f"the lease lapsed {elapsed:.2f} s after {what}, before lease_ttl {ttl:g} s",
+            )
+            time.sleep(min(0.02, ttl / 50))
+
+    sent = time.monotonic()
     lease = s.main.ok("acquire", {"client": s.name})["lease_id"]
-    deadline = time.monotonic() + ttl + 2.0
-    while s.state()["lease_holder"] is not None:
-        _expect(time.monotonic() < deadline, f"the lease was still held {ttl + 2:g} s after its last renewal")
-        time.sleep(0.05)  # the server's clock, not ours: poll its state until the lease is gone
+    held_until(sent, "acquire")
+    sent = time.monotonic()
+    s.main.ok("heartbeat", {"lease_id": lease})
+    renewed = time.monotonic()
+    held_until(sent, "a heartbeat")
+    s.lapse(lease)
+    lapsed = time.monotonic() - renewed
     s.main.refused("heartbeat", {"lease_id": lease}, ErrorCode.LEASE_LOST)
-    return f"lapsed within {ttl:g} + 2 s"
+    return f"held 0.8 ttl after acquire and after a heartbeat; gone {lapsed:.2f} s after the heartbeat"
 
 
 # ---- stop and the latch -------------------------------------------------------------------------------
 
 
-@rule("stop on the stop socket is answered, whatever the version", "7")
-def _stop_socket(s: Suite) -> None:
+def _odd_stops(s: Suite) -> Iterator[tuple[str, int, bytes]]:
+    """Stops a server must obey whatever they carry: (what, socket type, message)."""
+
+    def stop(**fields) -> bytes:
+        message = {"protocol": PROTOCOL, "version": PROTOCOL_VERSION, "id": "odd", "op": "stop"}
+        message["body"] = {"client": s.name}
+        message.update(fields)
+        return pack({k: v for k, v in message.items() if v is not _MISSING})
+
+    yield "a well-formed stop", zmq.DEALER, stop()
+    yield f"version {PROTOCOL_VERSION + 7}", zmq.DEALER, stop(version=PROTOCOL_VERSION + 7)
+    yield f"version {PROTOCOL_VERSION - 1}", zmq.DEALER, stop(version=PROTOCOL_VERSION - 1)
+    yield "no version and no id", zmq.DEALER, stop(version=_MISSING, id=_MISSING)
+    yield "a number as client", zmq.DEALER, stop(body={"client": 7})
+    yield "a client of 200 characters", zmq.DEALER, stop(body={"client": "c" * 200})
+    yield "no body", zmq.DEALER, stop(body=_MISSING)
+    yield "a body that is no map", zmq.DEALER, stop(body=[1])
+    yield "a REQ socket", zmq.REQ, stop()
+
+
+def _obeyed(s: Suite, endpoint: str, what: str, kind: int, data: bytes) -> None:
+    """Send a stop from a socket of ``kind``; it must be answered, latch, and be acknowledged."""
+    sock = s.context.socket(kind)
+    sock.linger = 0
+    if s.credentials is not None:
+        s.credentials.apply(sock)
+    sock.connect(endpoint)
+    try:
+        sock.send(data)
+        _expect(sock.poll(int(1000 * s.timeout)), f"a stop with {what} was not answered")
+        sock.recv_multipart()
+    finally:
+        sock.close(linger=0)
+    state = s.state()
+    _expect(state["mode"] == "stopped", f"a stop with {what} was not obeyed: the mode is {state['mode']!r}")
+    s.acknowledge()
+
+
+@rule("a stop is obeyed whatever its version, body or socket type", "7")
+def _stop_socket(s: Suite) -> str:
     s.acquire()
+    count = 0
+    for what, kind, data in _odd_stops(s):
+        _obeyed(s, s.info["stop_endpoint"], f"{what} on the stop socket", kind, data)
+        _obeyed(s, s.endpoint, f"{what} on the main socket", kind, data)
+        count += 2
     stop = s.peer(s.info["stop_endpoint"])
     try:
-        for version in (PROTOCOL_VERSION, PROTOCOL_VERSION + 7):
-            body = stop.ok("stop", {"client": s.name}, version=version)
-            _expect(set(body) >= {"aborted", "held"}, f"stop reply {body!r}")
-            _expect(body["held"] is True, "stop did not confirm the hold")
+        body = stop.ok("stop", {"client": s.name})
+        _expect(set(body) >= {"aborted", "held"}, f"stop reply {body!r}")
+        _expect(body["held"] is True, "stop did not confirm the hold")
     finally:
         stop.close()
     s.acknowledge()
+    return f"{count} odd stops, each latched"
 
 
 @rule("a stop latches until the lease holder acknowledges", "7")
@@ -522,6 +759,47 @@ def _latch(s: Suite) -> str:
     return record["reason"]
 
 
+@rule("the latch outlives every lease change and time; only the holder's acknowledge clears it", "5, 7")
+def _latch_across_leases(s: Suite) -> str:
+    s.release()
+    other = s.peer()
+    try:
+        other.ok("stop", {"client": "bystander"})  # from a client that holds no lease, on the main socket
+        stopped_at = time.monotonic()
+        record = s.state().get("stop")
+        _expect(record is not None and s.state()["mode"] == "stopped", "a stop without a lease did not latch")
+
+        def still(what: str) -> None:
+            state = s.state()
+            _expect(
+                state["mode"] == "stopped" and state["stop"] == record,
+                f"the latch was cleared by {what}: mode {state['mode']!r}",
+            )
+
+        other.refused("acknowledge", {"lease_id": "made-up"}, ErrorCode.LEASE_LOST)
+        still("an acknowledge while no lease is held")
+        second = other.ok("acquire", {"client": "second"})["lease_id"]
+        still("a new lease of another client")
+        other.ok("release", {"lease_id": second})
+        still("a released lease")
+        lease = s.main.ok("acquire", {"client": s.name})["lease_id"]  # not renewed: it lapses
+        still("a new lease")
+        s.lapse(lease)
+        still("a lapsed lease")
+        s.acquire()
+        still("re-acquiring while stopped")
+        s.stop(other)
+        still("a second stop (the first stop is kept)")
+        while (waited := time.monotonic() - stopped_at) < LATCH_HOLD:
+            time.sleep(0.05)
+        still(f"time ({waited:.1f} s)")
+    finally:
+        other.close()
+    body = s.acknowledge()
+    _expect(body.get("cleared") == record, "acknowledge did not return the first stop")
+    return f"held {LATCH_HOLD:g} s through 5 lease changes and a second stop"
+
+
 @rule("hold by the lease holder does not latch", "4, 7")
 def _hold(s: Suite) -> None:
     body = s.main.ok("hold", {"lease_id": s.acquire()})
@@ -532,25 +810,50 @@ def _hold(s: Suite) -> None:
 # ---- the state stream and authentication --------------------------------------------------------------
 
 
-@rule("the state stream numbers its messages", "6")
+@rule("the state stream runs at state_rate, numbered, timed, and agrees with get_state", "6")
 def _stream(s: Suite) -> str:
     rate = float(s.info["state_rate"])
-    listen = max(1.0, 20.0 / rate)
-    seqs = []
-    with s.subscription() as sub:
-        _expect(sub.poll(int(1000 * (listen + 2.0))), "no state message arrived")
-        end = time.monotonic() + listen
-        while (remaining := end - time.monotonic()) > 0 and sub.poll(int(1000 * remaining)):
-            frames = sub.recv_multipart()
-            _expect(
-                len(frames) == 2 and frames[0] == STATE_TOPIC, "a state message is [b'state', RobotState]"
-            )
-            message = unpack(frames[1])
-            _expect(message["mode"] in MODES, f"streamed mode {message['mode']!r}")
-            seqs.append(int(message["seq"]))
-    _expect(len(seqs) >= 2 and all(b > a for a, b in zip(seqs, seqs[1:], strict=False)), "seq must increase")
-    lost = seqs[-1] - seqs[0] + 1 - len(seqs)
-    return f"{len(seqs)} messages in {listen:g} s ({rate:g} Hz), {lost} lost"
+    listen = max(2.0, 40.0 / rate)
+    received = s.messages(listen)
+    state = s.state()
+    _expect(len(received) >= 2, f"{len(received)} state messages in {listen:g} s")
+    local = np.array([t for t, _ in received])
+    messages = [m for _, m in received]
+    _expect(all(m["mode"] in MODES for m in messages), "a streamed mode is none of the modes")
+    seqs = np.array([int(m["seq"]) for m in messages])
+    _expect(bool(np.all(np.diff(seqs) > 0)), "seq must increase")
+    measured = (len(local) - 1) / (local[-1] - local[0])
+    low, high = RATE_BAND
+    _expect(
+        low * rate <= measured <= high * rate,
+        f"the stream runs at {measured:.1f} Hz, state_rate is {rate:g} Hz",
+    )
+    lost = int(seqs[-1] - seqs[0] + 1 - len(seqs))
+    _expect(lost <= 0.05 * len(seqs), f"{lost} of {seqs[-1] - seqs[0] + 1} messages lost on loopback")
+    wall = np.array([float(m["wall_time"]) for m in messages])
+    span = local[-1] - local[0]
+    _expect(bool(np.all(np.diff(wall) > 0)), "wall_time does not advance: a frozen stream")
+    _expect(
+        abs((wall[-1] - wall[0]) - span) <= 0.1 * span + 0.05,
+        f"wall_time advanced {wall[-1] - wall[0]:.2f} s while {span:.2f} s passed",
+    )
+    robot = np.array([float(m["time"]) for m in messages])
+    _expect(bool(np.all(np.diff(robot) >= 0)), "the robot clock runs backwards")
+    if s.paced:
+        speed = float(s.info["speed"])
+        _expect(
+            abs((robot[-1] - robot[0]) - speed * span) <= 0.2 * speed * span + 0.05,
+            f"the robot clock advanced {robot[-1] - robot[0]:.2f} s in {span:.2f} s at speed {speed:g}",
+        )
+    last = messages[-1]
+    for name in ("mode", "job", "lease_holder", "stop", "needs_move", "executions", "fault"):
+        _expect(
+            last.get(name) == state.get(name),
+            f"the stream's {name} {last.get(name)!r:.60} is not get_state's",
+        )
+    error = float(np.max(np.abs(np.asarray(last["q"], dtype=float) - np.asarray(state["q"], dtype=float))))
+    _expect(error <= 1e-3, f"the stream's q is {error:.4f} rad from get_state's, at rest")
+    return f"{len(seqs)} messages in {span:.1f} s ({measured:.1f} Hz of {rate:g}), {lost} lost"
 
 
 def _silent(s: Suite, credentials: Credentials | None, who: str) -> None:
@@ -586,10 +889,20 @@ def _stranger(s: Suite) -> None:
 
 @rule("robot_fault and internal are answered as documented", "8")
 def _untestable(s: Suite) -> None:
-    raise Skipped("cannot be provoked through the protocol")
+    raise Skipped(
+        "cannot be provoked through the protocol: a backend fault (robot_fault, a fault latch) and a server "
+        "bug (internal) need the robot side"
+    )
 
 
 # ---- motion -------------------------------------------------------------------------------------------
+
+
+def _speeds(log: dict, dt: float) -> tuple[float, float]:
+    """The largest |dq_ref/dt| (from the commanded positions) and |qd| (measured) of a job's log, rad/s."""
+    q_ref = np.asarray(log["q_ref"], dtype=float)
+    commanded = float(np.max(np.abs(np.diff(q_ref, axis=0)))) / dt if len(q_ref) > 1 else 0.0
+    return commanded, float(np.max(np.abs(np.asarray(log["qd"], dtype=float)))) if len(q_ref) else 0.0
 
 
 @rule("move_to moves to the start pose; its reply is held", "1, 4", motion=True)
@@ -601,6 +914,82 @@ def _move(s: Suite) -> str:
     _expect(error <= s.info["start_tolerance"], f"the arm is {error:.4f} rad from the target")
     _expect(s.state()["needs_move"] is False, "needs_move stays true after a move_to")
     return f"{time.monotonic() - start:.2f} s"
+
+
+@rule("move_to keeps to move_velocity, and to a slower max_velocity", "4", motion=True)
+def _move_speed(s: Suite) -> str:
+    s.at_start()
+    limit, dt = float(s.info["move_velocity"]), float(s.info["control_dt"])
+    # far enough that the velocity bound binds, not the acceleration bound: a minimum-jerk move of D rad
+    # peaks at 1.875 D / T rad/s and 5.774 D / T^2 rad/s^2 (twice the distance where the two meet)
+    reach = 2 * 5.774 * limit**2 / (1.875**2 * float(s.info["move_acceleration"]))
+    away = s.policy.start_position + np.array([min(1.0, reach), 0.0, 0.0, 0.0])
+    notes = []
+    for target, velocity in ((away, None), (s.policy.start_position, 0.5 * limit)):
+        body = {"lease_id": s.acquire(), "q": target, "wait": MAX_WAIT}
+        if velocity is not None:
+            body["max_velocity"] = velocity
+        job = s.finish(s.main.ok("move_to", body, timeout=MAX_WAIT + s.timeout))
+        _expect(job["status"] == "done", f"move_to ended {job['status']}: {job.get('reason')}")
+        bound = limit if velocity is None else velocity
+        commanded, measured = _speeds(job["log"], dt)
+        _expect(
+            commanded <= bound * (1 + 1e-6) + 1e-9, f"move_to commanded {commanded:.4f} rad/s, over {bound:g}"
+        )
+        _expect(measured <= 1.25 * bound, f"the arm moved at {measured:.4f} rad/s in a move_to of {bound:g}")
+        notes.append(f"{commanded:.3f} of {bound:g} rad/s")
+    here = np.asarray(s.state()["q"], dtype=float)  # where the arm is: harmless on a server that accepts it
+    s.main.refused(
+        "move_to", {"lease_id": s.acquire(), "q": here, "max_velocity": 1.5 * limit}, ErrorCode.BAD_REQUEST
+    )
+    return "; ".join(notes)
+
+
+def _observe_job(s: Suite, job_id: str, mode: str) -> int:
+    """Poll get_state until ``job_id`` ends; every state naming it must be in ``mode``. Returns how many did."""
+    seen = 0
+    deadline = time.monotonic() + 4 * MAX_WAIT
+    while (state := s.state())["job"] == job_id:
+        _expect(state["mode"] == mode, f"the mode is {state['mode']!r} while job {job_id} runs, not {mode!r}")
+        seen += 1
+        _expect(time.monotonic() < deadline, f"job {job_id} did not end")
+        time.sleep(0.01)
+    return seen
+
+
+@rule(
+    "the mode is moving during a move_to and executing during a rollout, in get_state and the stream",
+    "6, 7",
+    motion=True,
+)
+def _modes(s: Suite) -> str:
+    s.at_start()
+    away = s.policy.start_position + np.array([0.2, 0.0, 0.0, 0.0])
+    notes = []
+    for op, body, mode in (
+        ("move_to", {"q": away}, "moving"),
+        ("move_to", {"q": s.policy.start_position}, "moving"),
+        ("execute", None, "executing"),
+    ):
+        if body is None:
+            duration = s.long_duration()
+            body = {k: v for k, v in s.execute_body(s.key(duration), duration).items() if k != "wait"}
+        with s.subscription() as sub:
+            job_id = s.start_job(op, body)
+            seen = _observe_job(s, job_id, mode)
+            while sub.poll(0):
+                message = unpack(sub.recv_multipart()[1])
+                if message.get("job") == job_id:
+                    _expect(
+                        message["mode"] == mode, f"the stream says {message['mode']!r} while {job_id} runs"
+                    )
+        finished = s.finish({"job_id": job_id, "status": "running"})
+        _expect(
+            finished["status"] == "done", f"{job_id} ended {finished['status']}: {finished.get('reason')}"
+        )
+        _expect(seen > 0 or not s.paced, f"{job_id} was never seen running on a paced robot")
+        notes.append(f"{op} seen {seen} times")
+    return "; ".join(notes)
 
 
 @rule("execute runs a rollout and returns its 500 Hz log", "4", motion=True)
@@ -649,6 +1038,75 @@ def _idempotent(s: Suite) -> str:
     return "3 replays answered from the first run, none ran"
 
 
+@rule("a key replayed while it runs is answered from that run, not busy", "4", motion=True)
+def _replay_running(s: Suite) -> str:
+    s.at_start()
+    duration = s.long_duration()
+    key = s.key(duration)
+    body = s.execute_body(key, duration, wait=0.0)
+    before = s.executions()
+    s.main.ok("execute", body)
+    reply = s.main.call("execute", body)  # at once: the first run is under way
+    _expect(
+        reply.get("ok") is True,
+        f"a key replayed during its run must be answered from that run, got {(reply.get('error') or {}).get('code')}",
+    )
+    _expect(reply["body"].get("replayed") is True, "the replay during the run was not answered as replayed")
+    _expect(reply["body"].get("job_id") == key.rollout_id, "the replay names another job")
+    s.finish(reply["body"])
+    _expect(s.executions() == before + 1, "a key replayed during its run ran twice")
+    return f"during a {duration:g} s rollout"
+
+
+@rule("a key that ran before a lapsed lease is never run again", "4, 5", motion=True)
+def _replay_after_lapse(s: Suite) -> str:
+    s.at_start()
+    key = s.key(0.5)
+    s.execute(0.5, key)
+    s.at_start()
+    took = s.lapse(s.abandon())
+    before = s.executions()
+    reply = s.main.call("execute", s.execute_body(key, 0.5))  # a fresh lease, the same key
+    _expect(s.executions() == before, "a key run under a lapsed lease ran again under the next one")
+    _expect(
+        reply.get("ok") is True and reply["body"].get("replayed") is True,
+        f"the key of a lapsed lease must be answered from its run, got {reply.get('error') or reply['body'].get('replayed')}",
+    )
+    return f"lapsed after {took:.2f} s"
+
+
+@rule(
+    "a lapsed lease lets the running job finish and keeps its result (or aborts and latches)",
+    "5, 7",
+    motion=True,
+)
+def _lapse_during_run(s: Suite) -> str:
+    ttl = float(s.info["lease_ttl"])
+    if ttl > 30:
+        raise Skipped(f"lease_ttl {ttl:g} s: too long to wait for")
+    s.at_start()
+    duration = min(float(s.info["max_duration"]), ttl + 1.5 if s.paced else float(s.info["max_duration"]))
+    key = s.key(duration)
+    s.start_job("execute", {k: v for k, v in s.execute_body(key, duration).items() if k != "wait"})
+    lease = s.abandon()
+    s.lapse(lease)
+    running = s.state()["job"] == key.rollout_id
+    job = s.finish({"job_id": key.rollout_id, "status": "running"})  # result() needs no lease
+    if not running:
+        return "the rollout ended before the lease lapsed; its result was kept"
+    if s.info["abort_on_client_loss"]:
+        state = s.state()
+        _expect(job["status"] == "aborted", f"abort_on_client_loss, yet the run ended {job['status']}")
+        _expect(
+            state["mode"] == "stopped" and (state["stop"] or {}).get("source") == "client_lost",
+            f"an abort on client loss must latch (source client_lost), mode {state['mode']!r}",
+        )
+        s.acknowledge()
+        return "aborted and latched (abort_on_client_loss)"
+    _expect(job["status"] == "done", f"the run of a lapsed lease ended {job['status']}: {job.get('reason')}")
+    return "finished after the lapse; its result kept"
+
+
 @rule("conflicting keys and hashes are refused", "4", motion=True)
 def _conflict(s: Suite) -> None:
     key = s.key(0.5)
@@ -663,20 +1121,35 @@ def _conflict(s: Suite) -> None:
     s.main.refused("execute", body, ErrorCode.BAD_REQUEST)
 
 
-@rule("execute away from the start is not_at_start; an unsafe one unsafe_trajectory", "4", motion=True)
-def _refusals(s: Suite) -> None:
+@rule(
+    "execute refuses away from the start; and every unsafe pattern: joint boxes, torque, clearance",
+    "4",
+    motion=True,
+)
+def _refusals(s: Suite) -> str:
     s.at_start()
     s.execute(0.5)  # the arm ends at a via point away from the start
     before = s.executions()
     s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
-    theta = s.policy.to_vector()
-    theta[15:17] *= 0.5
-    unsafe = s.policy.from_vector(theta)
-    error = s.main.refused(
-        "execute", s.execute_body(s.key(0.5, unsafe), 0.5, policy=unsafe), ErrorCode.UNSAFE_TRAJECTORY
-    )
-    _expect(error["details"].get("violations"), "unsafe_trajectory without details.violations")
+    # Sent away from the start: the documented order checks safety first, so a server that skipped a check
+    # answers not_at_start (or runs nothing) rather than moving
+    checked = []
+    for what, pattern in (
+        ("joint boxes", too_fast(s.policy)),
+        ("torque", too_strong(s.policy)),
+        ("clearance", too_close(s.policy)),
+    ):
+        report = s.main.ok("validate", {"trajectory": trajectory_document(pattern, 1.5)})
+        if report["safe"]:
+            continue  # this server's limits allow it (its figures were compared in the validate rule)
+        error = s.main.refused(
+            "execute", s.execute_body(s.key(1.5, pattern), 1.5, policy=pattern), ErrorCode.UNSAFE_TRAJECTORY
+        )
+        _expect(error["details"].get("violations"), "unsafe_trajectory without details.violations")
+        checked.append(what)
     _expect(s.executions() == before, "a refused execute ran")
+    _expect("joint boxes" in checked, "a pattern at four times the acceleration passed validate")
+    return "refused: " + ", ".join(checked)
 
 
 @rule("motion during a job is busy; a stop aborts it", "4, 7", motion=True)
@@ -705,6 +1178,100 @@ def _busy(s: Suite) -> None:
     s.acknowledge()
 
 
+def _stop_now(s: Suite) -> str:
+    """Stop on the stop socket: answered within STOP_REPLY, the hold confirmed, and by the reply the server
+    is latched with no job running."""
+    stop = s.peer(s.info["stop_endpoint"])
+    try:
+        asked = time.monotonic()
+        reply = stop.ok("stop", {"client": s.name})
+        answered = time.monotonic()
+    finally:
+        stop.close()
+    _expect(answered - asked <= STOP_REPLY, f"the stop was answered after {answered - asked:.2f} s")
+    _expect(reply.get("held") is True, f"the stop did not confirm the hold: {reply!r:.120}")
+    state = s.state()
+    _expect(state["mode"] == "stopped", f"after the stop's reply the mode is {state['mode']!r}")
+    _expect(state["job"] is None, f"after the stop's reply job {state['job']} still runs")
+    return f"answered in {1000 * (answered - asked):.0f} ms"
+
+
+@rule("a stop on the stop socket aborts a running job at once, latched, and the arm rests", "7", motion=True)
+def _stop_during_job(s: Suite) -> str:
+    notes = []
+    for op in ("execute", "move_to") if s.paced else ("execute",):  # unpaced, a move ends before a stop
+        s.at_start()
+        if op == "execute":
+            duration = s.long_duration()
+            body = {k: v for k, v in s.execute_body(s.key(duration), duration).items() if k != "wait"}
+        else:
+            body = {"q": s.policy.start_position + np.array([0.3, 0.0, 0.0, 0.0])}
+        sent = time.monotonic()
+        job_id = s.start_job(op, body)
+        time.sleep(0.3 if s.paced else 0.0)  # under way
+        note = _stop_now(s)
+        stopped = time.monotonic()
+        job = s.finish({"job_id": job_id, "status": "running"})
+        _expect(job["status"] == "aborted", f"the stopped {op} ended {job['status']}")
+        t = np.asarray(job["log"]["t"], dtype=float)
+        ran = float(t[-1]) if t.size else 0.0
+        if s.paced:
+            speed = float(s.info["speed"])
+            _expect(
+                ran <= speed * (stopped - sent) + 0.05,
+                f"the stopped {op} ran {ran:.2f} s of robot time in {stopped - sent:.2f} s: it went on after the stop",
+            )
+        if s.paced:  # unpaced, time (and the arm) stands still between jobs
+            rest = s.wait_for(
+                lambda state: float(np.max(np.abs(state["qd"]))) <= AT_REST,
+                REST_WITHIN,
+                f"the arm's rest after the stopped {op}",
+            )
+            _expect(rest["mode"] == "stopped", "the latch did not hold while the arm came to rest")
+        s.acknowledge()
+        notes.append(f"{op}: {note}")
+    return "; ".join(notes)
+
+
+@rule("a stop during execute's checks is not lost", "7", motion=True)
+def _stop_race(s: Suite) -> str:
+    duration = s.long_duration()
+    outcomes = {"refused": 0, "aborted": 0}
+    racer = s.peer()  # its own socket: its reply must not come between the suite's get_state and its reply
+    try:
+        for offset in np.arange(0.0, 0.06, 0.005):
+            _race_once(s, racer, duration, float(offset), outcomes)
+    finally:
+        racer.close()
+    return f"stops 0-55 ms after execute: {outcomes['refused']} refused, {outcomes['aborted']} aborted"
+
+
+def _race_once(s: Suite, racer: Peer, duration: float, offset: float, outcomes: dict) -> None:
+    """One execute raced by a stop ``offset`` s after it was sent: refused (stopped) or aborted."""
+    s.at_start()
+    key = s.key(duration)
+    racer.send(encode_request("execute", s.execute_body(key, duration, wait=0.0), f"race-{offset:.3f}"))
+    sent = time.monotonic()
+    while time.monotonic() - sent < offset:
+        pass
+    _stop_now(s)
+    frames = racer.receive()
+    _expect(frames is not None, "no reply to an execute raced by a stop")
+    reply = unpack(frames[0])
+    if reply.get("ok") is True:
+        job = s.finish({"job_id": key.rollout_id, "status": "running"})
+        _expect(
+            job["status"] == "aborted",
+            f"a stop {1000 * offset:.0f} ms after an execute was lost: the rollout ran to its end",
+        )
+        outcomes["aborted"] += 1
+    else:
+        code = (reply.get("error") or {}).get("code")
+        _expect(code == ErrorCode.STOPPED, f"an execute raced by a stop was refused with {code}")
+        outcomes["refused"] += 1
+    s.acknowledge()
+
+
 @rule("motion is refused while stopped; execute needs a move_to after acknowledge", "7", motion=True)
 def _latched_motion(s: Suite) -> None:
     s.at_start()
@@ -720,18 +1287,57 @@ def _latched_motion(s: Suite) -> None:
     _expect(job["status"] == "done", f"after acknowledge and move_to the rollout ended {job['status']}")
 
 
-@rule(f"a key older than the last {RESULTS_KEPT} jobs is result_gone", "4", motion=True)
+@rule("a tracking-error abort latches", "7, 11", motion=True)
+def _tracking(s: Suite) -> str:
+    if s.info["backend"] != "sim":
+        raise Skipped("a tracking-error abort is not provoked on a real arm")
+    limit = float(s.info["tracking_limit"])
+    largest = 0.0
+    for pattern in lagging(s.policy):
+        report = s.main.ok("validate", {"trajectory": trajectory_document(pattern, 0.6)})
+        lag = float((report.get("feasibility") or {}).get("tracking_error") or 0.0)
+        largest = max(largest, lag)
+        if report["safe"] and lag >= 1.15 * limit:
+            break
+    else:
+        raise Skipped(
+            f"no safe pattern of the suite lags more than tracking_limit {limit:g} rad (largest predicted "
+            f"{largest:.3f} rad): serve with a smaller tracking limit to check it"
+        )
+    s.at_start()
+    job = s.execute(0.6, policy=pattern)
+    state = s.state()
+    _expect(
+        job["status"] == "aborted",
+        f"a run predicted to lag {lag:.3f} rad (limit {limit:g}) ended {job['status']}",
+    )
+    _expect(
+        state["mode"] == "stopped" and (state["stop"] or {}).get("source") == "tracking",
+        f"a tracking-error abort must latch (source tracking): mode {state['mode']!r}, stop {state['stop']!r:.80}",
+    )
+    s.main.refused("move_to", {"lease_id": s.acquire(), "q": s.policy.start_position}, ErrorCode.STOPPED)
+    s.acknowledge()
+    return f"predicted lag {lag:.3f} rad, limit {limit:g} rad: {job.get('reason')}"
+
+
+@rule(f"exactly the last {RESULTS_KEPT} jobs are kept; an older key is result_gone", "4", motion=True)
 def _gone(s: Suite) -> str:
     s.at_start()
     key = s.key(0.5)
     s.execute(0.5, key)
-    for _ in range(RESULTS_KEPT):
+    for _ in range(RESULTS_KEPT - 1):
         s.move_to(s.policy.start_position)
+    kept = s.main.call("result", {"job_id": key.rollout_id})
+    _expect(
+        kept.get("ok") is True,
+        f"a rollout among the last {RESULTS_KEPT} jobs was forgotten: {(kept.get('error') or {}).get('code')}",
+    )
+    s.move_to(s.policy.start_position)
     s.main.refused("result", {"job_id": key.rollout_id}, ErrorCode.RESULT_GONE)
     before = s.executions()
     s.main.refused("execute", s.execute_body(key, 0.5), ErrorCode.RESULT_GONE)
     _expect(s.executions() == before, "an evicted key ran again")
-    return f"after {RESULTS_KEPT} moves"
+    return f"kept among {RESULTS_KEPT}, gone after {RESULTS_KEPT} newer jobs"
 
 
 # --------------------------------------------------------------------------------------------------
