@@ -1,0 +1,54 @@
+"""The test of the mutation run: the whole conformance suite, ``--motion`` included, against the reference
+server (the unpaced twin, CURVE on, lease_ttl 1 s, tracking limit 0.25 rad so that the tracking-error rule
+runs), in this process. Exit 0 when every rule passes (the mutant survived), 1 when one fails (killed).
+
+cosmic-ray runs it once per mutant (``benchmarks/mutation/cosmic-ray.toml``); by hand:
+``python benchmarks/mutation/probe.py`` prints the table (about 30 s).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from jugglelib.robot import conformance, keys
+from jugglelib.robot.client import Credentials
+from jugglelib.robot.config import ServerConfig
+from jugglelib.robot.server import RobotServer
+from jugglelib.robot.sim_backend import SimBackend
+
+
+def main() -> int:
+    logging.getLogger("jugglelib").setLevel(logging.ERROR)  # the server's stop log: one line per stop
+    with tempfile.TemporaryDirectory() as folder:
+        keys.init(folder)
+        config = ServerConfig(
+            bind="tcp://127.0.0.1:0",
+            server_secret=Path(folder) / "server.key_secret",
+            allowed_keys=Path(folder) / keys.ALLOWED_DIR,
+            lease_ttl=1.0,
+            tracking_limit=0.25,
+        )
+        server = RobotServer(SimBackend(speed=math.inf, noise=None), config)
+        server.start()
+        stop = threading.Event()
+        loop = threading.Thread(target=server.serve, args=(stop,), daemon=True)
+        loop.start()
+        try:
+            results = conformance.run(
+                server.endpoints["endpoint"], Credentials.from_folder(folder), motion=True, timeout=5.0
+            )
+        finally:
+            stop.set()
+            loop.join(timeout=10)
+            server.close()
+    print(conformance.table(results))
+    return 0 if conformance.passed(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
