@@ -1,5 +1,5 @@
 """The test of the mutation run: the whole conformance suite, ``--motion`` included, against the reference
-server (the unpaced twin, CURVE on, lease_ttl 1 s, tracking limit 0.25 rad so that the tracking-error rule
+server (the unpaced twin, stopping at the first failed rule, CURVE on, lease_ttl 1 s, tracking limit 0.25 rad so that the tracking-error rule
 runs), in this process. Exit 0 when every rule passes (the mutant survived), 1 when one fails (killed).
 
 cosmic-ray runs it once per mutant (``benchmarks/mutation/cosmic-ray.toml``); by hand:
@@ -40,7 +40,11 @@ def main() -> int:
         loop.start()
         try:
             results = conformance.run(
-                server.endpoints["endpoint"], Credentials.from_folder(folder), motion=True, timeout=5.0
+                server.endpoints["endpoint"],
+                Credentials.from_folder(folder),
+                motion=True,
+                timeout=5.0,
+                fail_fast=True,
             )
         finally:
             stop.set()

@@ -43,6 +43,7 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="also the rules that move the arm (slow moves to the reference pattern's start, short rollouts)",
     )
+    parser.add_argument("--fail-fast", action="store_true", help="skip the rules after the first failure")
     parser.add_argument(
         "--timeout", type=positive_float, default=5.0, help="s to wait for each reply (default %(default)s)"
     )
@@ -55,6 +56,8 @@ def _conformance(args: argparse.Namespace) -> int:
             f"endpoint must be a ZeroMQ endpoint like tcp://127.0.0.1:5555, got {args.endpoint!r}"
         )
     credentials = None if args.insecure else Credentials.from_folder(args.keys, args.key_name)
-    results = conformance.run(args.endpoint, credentials, motion=args.motion, timeout=args.timeout)
+    results = conformance.run(
+        args.endpoint, credentials, motion=args.motion, timeout=args.timeout, fail_fast=args.fail_fast
+    )
     print(conformance.table(results))
     return 0 if conformance.passed(results) else 1

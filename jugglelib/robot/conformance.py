@@ -1353,12 +1353,14 @@ def run(
     timeout: float = 5.0,
     name: str = "conformance",
     select: Callable[[str], bool] | None = None,
+    fail_fast: bool = False,
 ) -> list[Check]:
     """Run every rule (the motion rules only with ``motion``) against the server at ``endpoint``.
 
     ``credentials``: this client's CURVE keys (None: a server started ``--insecure``). Rules after a
     failed ``hello`` or a busy server are skipped: nothing can be checked without them. ``select(rule)``
-    picks the rules to run (hello always runs; the others are left out of the results).
+    picks the rules to run (hello always runs; the others are left out of the results). ``fail_fast``:
+    the rules after the first failure are skipped.
     """
     timeout = validate.positive(timeout, "timeout", unit="s")
     suite = Suite(endpoint, credentials, timeout=timeout, name=name)
@@ -1388,7 +1390,7 @@ def run(
                         f"{type(exc).__name__}: {exc}" if not isinstance(exc, Failed) else str(exc),
                     )
                 )
-                if function in (_hello, _get_state):
+                if function in (_hello, _get_state) or fail_fast:
                     blocked = f"not checked: {title} failed"
     finally:
         suite.close()
