@@ -397,14 +397,16 @@ def test_an_oversize_message_is_dropped_by_the_transport_and_the_client_refuses_
 
 
 @given(data=st.one_of(st.binary(max_size=512), envelopes().map(pack)))
-def test_the_stop_socket_answers_anything_and_obeys_only_stop(raw, data):
+def test_the_stop_socket_obeys_anything_as_a_stop(raw, controller, data):
+    """Every message on the stop socket is a stop (docs/robot-protocol.md, section 7): answered ok, latched;
+    what was malformed is listed as warnings, never a reason to ignore it."""
     _, stop = raw
     reply = stop.exchange([data])
     _check(reply)
-    if reply.ok:
-        message = msgpack.unpackb(data, strict_map_key=False)
-        assert _same(message["protocol"], PROTOCOL) and _same(message["op"], "stop")
-        assert set(reply.body) == {"aborted", "held"}
+    assert reply.ok and {"aborted", "held"} <= set(reply.body) <= {"aborted", "held", "warnings"}
+    state = controller.get_state()
+    assert state.mode == "stopped" and state.stop.source == "stop"
+    controller.acknowledge_stop()
 
 
 # ---- the NatNet receiver on a live UDP socket --------------------------------------------------------

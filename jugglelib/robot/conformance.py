@@ -521,6 +521,7 @@ def _get_state(s: Suite) -> str:
         state["mode"] == "hold" and state["lease_holder"] is None,
         f"the suite needs a free robot at rest: mode {state['mode']!r}, lease holder {state['lease_holder']!r}",
     )
+    _expect(state["seq"] == 0, f"get_state's seq must be 0 (only the stream numbers), got {state['seq']!r}")
     return f"mode {state['mode']}"
 
 
@@ -549,9 +550,12 @@ def _validate(s: Suite) -> str:
     _expect(
         unsafe["safe"] is False and unsafe["violations"], "a pattern at four times the acceleration is safe"
     )
-    s.main.refused(
-        "validate", {"trajectory": {"policy": s.policy.to_dict(), "duration": -1.0}}, ErrorCode.BAD_TRAJECTORY
-    )
+    for duration in (-1.0, float(s.info["max_duration"]) + 1.0):
+        s.main.refused(
+            "validate",
+            {"trajectory": {"policy": s.policy.to_dict(), "duration": duration}},
+            ErrorCode.BAD_TRAJECTORY,
+        )
     figures = body.get("feasibility")
     notes = []
     if figures:
@@ -578,8 +582,12 @@ def _validate(s: Suite) -> str:
 @rule("result of an unknown job is unknown_job; wait is bounded", "1, 4")
 def _unknown(s: Suite) -> None:
     s.main.refused("result", {"job_id": "no-such-job-" + uuid.uuid4().hex}, ErrorCode.UNKNOWN_JOB)
+    here = np.asarray(s.state()["q"], dtype=float)
     for wait in (MAX_WAIT + 1, -1.0):
         s.main.refused("result", {"job_id": "x", "wait": wait}, ErrorCode.BAD_REQUEST)
+        # wait is checked before the lease (section 4): no lease here, so a server that skipped it says so
+        s.main.refused("move_to", {"lease_id": "none", "q": here, "wait": wait}, ErrorCode.BAD_REQUEST)
+        s.main.refused("execute", {"lease_id": "none", "wait": wait}, ErrorCode.BAD_REQUEST)
 
 
 # ---- the lease --------------------------------------------------------------------------------------
@@ -608,6 +616,11 @@ def _lease(s: Suite) -> None:
     try:
         error = other.refused("acquire", {"client": "second"}, ErrorCode.LEASE_HELD)
         _expect("holder" in error["details"] and "expires_in" in error["details"], "lease_held details")
+        expires = error["details"]["expires_in"]
+        _expect(
+            0 <= expires <= float(s.info["lease_ttl"]) + 0.1,
+            f"lease_held says the lease expires in {expires!r} s, lease_ttl is {s.info['lease_ttl']} s",
+        )
         for op, body in _stranger_requests(s, "not-the-lease"):
             other.refused(op, body, ErrorCode.LEASE_HELD)
     finally:
@@ -617,6 +630,9 @@ def _lease(s: Suite) -> None:
     s.release()
     s.main.refused("heartbeat", {"lease_id": lease}, ErrorCode.LEASE_LOST)
     _expect(s.state()["lease_holder"] is None, "the released lease is still shown")
+    own = s.main.ok("acquire", {"client": s.name})["lease_id"]
+    again = s.main.ok("acquire", {"client": s.name, "lease_id": own})["lease_id"]  # re-acquire one's own
+    s.main.ok("release", {"lease_id": again})
 
 
 @rule("with no lease held, every lease operation is lease_lost", "5")
@@ -908,8 +924,15 @@ def _speeds(log: dict, dt: float) -> tuple[float, float]:
 @rule("move_to moves to the start pose; its reply is held", "1, 4", motion=True)
 def _move(s: Suite) -> str:
     start = time.monotonic()
-    job = s.move_to(s.policy.start_position)
+    body = {"lease_id": s.acquire(), "q": s.policy.start_position, "wait": MAX_WAIT}
+    job = s.main.ok("move_to", body, timeout=MAX_WAIT + s.timeout)
+    _expect(
+        job["status"] == "done",
+        f"a move_to with wait {MAX_WAIT:g} s was answered {job['status']!r}: its reply must be held until it ends",
+    )
     _expect(job["kind"] == "move", f"kind {job['kind']!r}")
+    report = s.main.ok("validate", {"trajectory": trajectory_document(s.policy, 1.0)})
+    _expect(report["at_start"] is True, "validate says the arm is not at the start it was just moved to")
     error = float(np.max(np.abs(np.asarray(s.state()["q"]) - s.policy.start_position)))
     _expect(error <= s.info["start_tolerance"], f"the arm is {error:.4f} rad from the target")
     _expect(s.state()["needs_move"] is False, "needs_move stays true after a move_to")
@@ -1130,6 +1153,8 @@ def _refusals(s: Suite) -> str:
     s.at_start()
     s.execute(0.5)  # the arm ends at a via point away from the start
     before = s.executions()
+    report = s.main.ok("validate", {"trajectory": trajectory_document(s.policy, 0.5)})
+    _expect(report["at_start"] is False, "validate says the arm is at the start while it is away from it")
     s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
     # Sent away from the start: the documented order checks safety first, so a server that skipped a check
     # answers not_at_start (or runs nothing) rather than moving
@@ -1178,6 +1203,20 @@ def _busy(s: Suite) -> None:
     s.acknowledge()
 
 
+@rule("hold by the lease holder aborts a running job without latching", "4, 7", motion=True)
+def _hold_running(s: Suite) -> None:
+    s.at_start()
+    duration = s.long_duration()
+    key = s.key(duration)
+    s.start_job("execute", {k: v for k, v in s.execute_body(key, duration).items() if k != "wait"})
+    body = s.main.ok("hold", {"lease_id": s.acquire()})
+    job = s.finish({"job_id": key.rollout_id, "status": "running"})
+    _expect(job["status"] == "aborted", f"hold during a rollout: it ended {job['status']}")
+    _expect(body.get("aborted") == key.rollout_id, f"hold aborted {body.get('aborted')!r}")
+    state = s.state()
+    _expect(state["mode"] == "hold" and state["stop"] is None, f"hold latched the server: {state['mode']!r}")
+
+
 def _stop_now(s: Suite) -> str:
     """Stop on the stop socket: answered within STOP_REPLY, the hold confirmed, and by the reply the server
     is latched with no job running."""
@@ -1213,6 +1252,8 @@ def _stop_during_job(s: Suite) -> str:
         stopped = time.monotonic()
         job = s.finish({"job_id": job_id, "status": "running"})
         _expect(job["status"] == "aborted", f"the stopped {op} ended {job['status']}")
+        record = s.state()["stop"] or {}
+        _expect(record.get("job") == job_id, f"the stop record names job {record.get('job')!r}, not {job_id}")
         t = np.asarray(job["log"]["t"], dtype=float)
         ran = float(t[-1]) if t.size else 0.0
         if s.paced:
