@@ -127,7 +127,6 @@ class TrackingAbortDoesNotLatch(Broken):
 
     rule, message = "a tracking-error abort latches", "must latch (source tracking)"
     motion = True
-    settings = {"tracking_limit": 0.25}  # rad: below the lag of the suite's safe patterns
 
     def _job_finished(self, job):
         if not job.self_aborted:
@@ -291,6 +290,24 @@ class FrozenStream(Broken):
             return super().state(seq)
         self._first = getattr(self, "_first", None) or super().state(seq)
         return dataclasses.replace(self._first, seq=seq)
+
+
+class FrozenJoints(Broken):
+    """Streams fresh clocks and modes, but the joint angles it first sampled, over and over."""
+
+    rule = "the mode is moving during a move_to and executing during a rollout, in get_state and the stream"
+    message = "a frozen stream"
+    motion = True
+    paced = True
+
+    def state(self, seq=0):
+        state = super().state(seq)
+        if seq == 0:
+            return state
+        self._q = getattr(self, "_q", None)
+        if self._q is None:
+            self._q = state.q
+        return dataclasses.replace(state, q=self._q)
 
 
 class SlowStream(Broken):

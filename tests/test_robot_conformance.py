@@ -35,7 +35,7 @@ def _rows(output: str) -> dict[str, tuple[str, str]]:
 
 @pytest.mark.slow
 def test_the_twin_passes_the_whole_suite_with_motion():
-    with LocalServer(fast=True, args=["--lease-ttl", "1.0", "--tracking-limit", "0.25"]) as server:
+    with LocalServer(fast=True, args=["--lease-ttl", "1.0"]) as server:
         done = _conformance(server, "--motion")
     assert done.returncode == 0, done.stdout + done.stderr
     rows = _rows(done.stdout)
@@ -111,17 +111,14 @@ def test_the_rules_pass_the_unbroken_server(key_folder, rule):
     """The same rules against the reference server with the same settings (fast twin): they pass."""
     title, motion = rule
 
-    class Unbroken(RobotServer):
-        settings = {"tracking_limit": 0.25}
-
-    results = _run(key_folder, Unbroken, title, motion)
+    results = _run(key_folder, RobotServer, title, motion)
     assert conformance.passed(results), conformance.table(results)
     assert {c.rule: c for c in results}[title].outcome == "pass"
 
 
 @pytest.mark.slow
 def test_the_paced_twin_passes_the_whole_suite_with_motion():
-    with LocalServer(fast=False, args=["--tracking-limit", "0.25"]) as server:
+    with LocalServer(fast=False) as server:
         done = _conformance(server, "--motion")
     assert done.returncode == 0, done.stdout + done.stderr
     rows = _rows(done.stdout)

@@ -1,6 +1,5 @@
 """The test of the mutation run: the whole conformance suite, ``--motion`` included, against the reference
-server (the unpaced twin, stopping at the first failed rule, CURVE on, lease_ttl 1 s, tracking limit 0.25 rad so that the tracking-error rule
-runs), in this process. Exit 0 when every rule passes (the mutant survived), 1 when one fails (killed).
+server (the unpaced twin, stopping at the first failed rule, CURVE on, lease_ttl 1 s), in this process. Exit 0 when every rule passes (the mutant survived), 1 when one fails (killed).
 
 cosmic-ray runs it once per mutant (``benchmarks/mutation/cosmic-ray.toml``); by hand:
 ``python benchmarks/mutation/probe.py`` prints the table (about 30 s).
@@ -31,7 +30,6 @@ def main() -> int:
             server_secret=Path(folder) / "server.key_secret",
             allowed_keys=Path(folder) / keys.ALLOWED_DIR,
             lease_ttl=1.0,
-            tracking_limit=0.25,
         )
         server = RobotServer(SimBackend(speed=math.inf, noise=None), config)
         server.start()

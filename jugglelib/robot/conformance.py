@@ -51,7 +51,7 @@ from jugglelib.robot.protocol import (
 
 Outcome = Literal["pass", "fail", "skip"]
 SILENCE = 1.0  # s: how long a refused client is listened to for a reply that must not come
-LATCH_HOLD = 5.0  # s: how long a latched stop is watched, through lease changes, for clearing by itself
+LATCH_HOLD = 8.0  # s: how long a latched stop is watched, through lease changes, for clearing by itself
 STOP_REPLY = 1.0  # s: a stop's reply bound: it waits up to 0.5 s for the job to confirm (section 7), + slack
 AT_REST = 0.05  # rad/s: the arm is at rest (the start check's velocity tolerance in the reference server)
 REST_WITHIN = 2.0  # s after a stop's reply by which the arm must be at rest (the PD settles in ~0.3 s)
@@ -398,11 +398,22 @@ def too_close(policy: JugglingPolicy) -> JugglingPolicy:
 
 
 def lagging(policy: JugglingPolicy) -> Iterator[JugglingPolicy]:
-    """Safe patterns that make the PD arm lag more and more: a shoulder-yaw swing out and back of up to
-    0.399 rad in 0.1 s each (a predicted lag of up to 0.31 rad in the reference model)."""
-    for swing in (0.399, 0.36, 0.32):
-        first = policy.start_position + np.array([swing, 0.0, 0.0, 0.0])
-        yield _stroke(policy, first, [0.1, 0.1, 0.4, 0.1])
+    """Safe patterns that make the PD arm lag more and more behind its reference: the shoulder yaw speeds
+    up to v rad/s in 0.1 s, cruises 0.1 s, reverses to -v in 0.04 s (295 rad/s^2 at v = 5.9) and comes to
+    rest at the cycle's first via point. The arm, still moving on, lags up to 0.29 rad at v = 3 and
+    0.58 rad at v = 5.9 in the reference model, within its joint boxes, torques and clearance."""
+    start, throw = np.asarray(policy.start_position), np.asarray(policy.cycle_positions[0])
+    yaw = np.array([1.0, 0.0, 0.0, 0.0])
+    for v in (2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 5.9):
+        speeding = start + yaw * v * 0.1 / 2
+        reversing = speeding + yaw * v * 0.1
+        settle = 2 * abs(throw[0] - reversing[0]) / v
+        yield dataclasses.replace(
+            policy,
+            stroke_positions=np.array([speeding, reversing, reversing]),
+            stroke_velocities=np.array([v * yaw, v * yaw, -v * yaw]),
+            stroke_durations=[0.1, 0.1, 0.04, settle],
+        )
 
 
 # ---- hello, envelope, version ----------------------------------------------------------------------
@@ -614,12 +625,15 @@ def _lease(s: Suite) -> None:
     _expect(isinstance(lease, str) and lease, "acquire gave no lease_id")
     other = s.peer()
     try:
+        renewed = time.monotonic()
+        s.main.ok("heartbeat", {"lease_id": lease})
         error = other.refused("acquire", {"client": "second"}, ErrorCode.LEASE_HELD)
         _expect("holder" in error["details"] and "expires_in" in error["details"], "lease_held details")
-        expires = error["details"]["expires_in"]
+        expires, ttl = error["details"]["expires_in"], float(s.info["lease_ttl"])
+        least = ttl - (time.monotonic() - renewed)  # renewed no earlier than the heartbeat was sent
         _expect(
-            0 <= expires <= float(s.info["lease_ttl"]) + 0.1,
-            f"lease_held says the lease expires in {expires!r} s, lease_ttl is {s.info['lease_ttl']} s",
+            least - 0.01 <= expires <= ttl + 0.01,
+            f"lease_held says the lease expires in {expires!r} s; renewed just now, it has {least:.3f}-{ttl:g} s",
         )
         for op, body in _stranger_requests(s, "not-the-lease"):
             other.refused(op, body, ErrorCode.LEASE_HELD)
@@ -651,13 +665,18 @@ def _lapse(s: Suite) -> str:
     s.release()
 
     def held_until(since: float, what: str) -> None:
-        """The server granted or renewed it no earlier than ``since``: held for 0.8 ttl after."""
-        while (elapsed := time.monotonic() - since) < 0.8 * ttl:
+        """Granted or renewed by the server no earlier than ``since`` (when the request was sent): every
+        state it answers before 0.95 ttl has passed since then must show the lease held."""
+        while True:
+            state = s.state()
+            elapsed = time.monotonic() - since  # the server answered at most this long after its renewal
+            if elapsed >= 0.95 * ttl:
+                return
             _expect(
-                s.state()["lease_holder"] is not None,
-                f"the lease lapsed {elapsed:.2f} s after {what}, before lease_ttl {ttl:g} s",
+                state["lease_holder"] is not None,
+                f"the lease lapsed within {elapsed:.2f} s of {what}, before lease_ttl {ttl:g} s",
             )
-            time.sleep(min(0.02, ttl / 50))
+            time.sleep(min(0.01, ttl / 100))
 
     sent = time.monotonic()
     lease = s.main.ok("acquire", {"client": s.name})["lease_id"]
@@ -669,7 +688,7 @@ def _lapse(s: Suite) -> str:
     s.lapse(lease)
     lapsed = time.monotonic() - renewed
     s.main.refused("heartbeat", {"lease_id": lease}, ErrorCode.LEASE_LOST)
-    return f"held 0.8 ttl after acquire and after a heartbeat; gone {lapsed:.2f} s after the heartbeat"
+    return f"held 0.95 ttl after acquire and after a heartbeat; gone {lapsed:.2f} s after the heartbeat"
 
 
 # ---- stop and the latch -------------------------------------------------------------------------------
@@ -1000,12 +1019,19 @@ def _modes(s: Suite) -> str:
         with s.subscription() as sub:
             job_id = s.start_job(op, body)
             seen = _observe_job(s, job_id, mode)
+            streamed = []
             while sub.poll(0):
                 message = unpack(sub.recv_multipart()[1])
                 if message.get("job") == job_id:
                     _expect(
                         message["mode"] == mode, f"the stream says {message['mode']!r} while {job_id} runs"
                     )
+                    streamed.append(np.asarray(message["q"], dtype=float))
+        if op == "move_to" and s.paced and len(streamed) > 10:  # the stream follows the 0.2 rad move
+            span = float(np.ptp(np.array(streamed)[:, 0]))
+            _expect(
+                span >= 0.1, f"the stream's q moved {span:.3f} rad during a 0.2 rad move: a frozen stream"
+            )
         finished = s.finish({"job_id": job_id, "status": "running"})
         _expect(
             finished["status"] == "done", f"{job_id} ended {finished['status']}: {finished.get('reason')}"
@@ -1029,6 +1055,13 @@ def _execute(s: Suite) -> None:
     _expect(len(t) > 1 and np.allclose(np.diff(t), s.info["control_dt"]), "log.t is not every control step")
     _expect(np.shape(log["q"]) == (len(t), 4) and np.shape(log["q_ref"]) == (len(t), 4), "log shapes")
     _expect(s.executions() == before + 1, "executions did not count the rollout")
+    if s.info["backend"] == "sim":  # the twin observes the balls of every rollout (section 12)
+        balls = job.get("balls") or {}
+        _expect(
+            np.shape(balls.get("position")) == (len(balls.get("t", [])), 2, 3)
+            and len(balls.get("t", [])) > 0,
+            "the twin's rollout carries no ball observations",
+        )
 
 
 @rule("a replayed key never moves the robot twice", "4", motion=True)
@@ -1151,10 +1184,15 @@ def _conflict(s: Suite) -> None:
 )
 def _refusals(s: Suite) -> str:
     s.at_start()
-    s.execute(0.5)  # the arm ends at a via point away from the start
+    # at rest 0.1 rad from the start (a move_to settles): only the position can refuse it
+    s.move_to(s.policy.start_position + np.array([0.1, 0.0, 0.0, 0.0]))
     before = s.executions()
     report = s.main.ok("validate", {"trajectory": trajectory_document(s.policy, 0.5)})
-    _expect(report["at_start"] is False, "validate says the arm is at the start while it is away from it")
+    _expect(report["at_start"] is False, "validate says the arm is at the start while it is 0.1 rad away")
+    s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
+    s.at_start()
+    s.execute(0.5)  # the arm ends at a via point away from the start, maybe still moving
+    before = s.executions()
     s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
     # Sent away from the start: the documented order checks safety first, so a server that skipped a check
     # answers not_at_start (or runs nothing) rather than moving
@@ -1335,7 +1373,7 @@ def _tracking(s: Suite) -> str:
     limit = float(s.info["tracking_limit"])
     largest = 0.0
     for pattern in lagging(s.policy):
-        report = s.main.ok("validate", {"trajectory": trajectory_document(pattern, 0.6)})
+        report = s.main.ok("validate", {"trajectory": trajectory_document(pattern, 0.8)})
         lag = float((report.get("feasibility") or {}).get("tracking_error") or 0.0)
         largest = max(largest, lag)
         if report["safe"] and lag >= 1.15 * limit:
@@ -1346,7 +1384,7 @@ def _tracking(s: Suite) -> str:
             f"{largest:.3f} rad): serve with a smaller tracking limit to check it"
         )
     s.at_start()
-    job = s.execute(0.6, policy=pattern)
+    job = s.execute(0.8, policy=pattern)
     state = s.state()
     _expect(
         job["status"] == "aborted",
