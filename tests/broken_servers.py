@@ -393,7 +393,7 @@ class ExecutesAnywhere(Broken):
     """execute does not check that the arm is at the trajectory's start."""
 
     rule = "execute refuses away from the start; and every unsafe pattern: joint boxes, torque, clearance"
-    message = "must be refused with not_at_start"
+    message = "at the start while it is 0.1 rad away"  # validate shares the start check: it fails first
     motion = True
 
     def _start_error(self, start):

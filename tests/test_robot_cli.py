@@ -111,3 +111,13 @@ def test_an_unexpected_error_keeps_its_traceback_and_debug_shows_expected_ones(m
         cli.main(["keys", "init", "/nonexistent/k"])
     with pytest.raises(ValueError, match="needs CURVE keys"):
         cli.main(["--debug", "serve", "--sim"])
+
+
+def test_the_ready_line_names_the_servers_public_key_and_never_its_secret():
+    """A client copies server_public_key from the ready line; a secret there would be a leak."""
+    with LocalServer(fast=True) as server:
+        ready = dict(server.ready)
+        public = keys.load_public(keys.key_files(server.keys, keys.SERVER_NAME).public).decode("ascii")
+        secret = keys.load_secret(keys.key_files(server.keys, keys.SERVER_NAME).secret)[1].decode("ascii")
+    assert ready["server_public_key"] == public
+    assert secret not in str(ready)

@@ -397,6 +397,12 @@ def too_close(policy: JugglingPolicy) -> JugglingPolicy:
     return _stroke(policy, first, [0.8, 0.8, 0.4, 0.1])
 
 
+def returning(policy: JugglingPolicy) -> JugglingPolicy:
+    """Out and back to the start in 0.4 s (shoulder pitch 0.05 rad, 0.2 s each way): run for 0.5 s, it
+    ends with the PD arm within 5 mm-rad of the start but still moving (0.4 rad/s in the reference model)."""
+    return _stroke(policy, policy.start_position + np.array([0.0, 0.05, 0.0, 0.0]), [0.2, 0.2, 0.4, 0.1])
+
+
 def lagging(policy: JugglingPolicy) -> Iterator[JugglingPolicy]:
     """Safe patterns that make the PD arm lag more and more behind its reference: the shoulder yaw speeds
     up to v rad/s in 0.1 s, cruises 0.1 s, reverses to -v in 0.04 s (295 rad/s^2 at v = 5.9) and comes to
@@ -507,7 +513,20 @@ def _malformed(s: Suite) -> None:
     s.main.send(encode_request("get_state", {}, "two"), b"frames")
     frames = s.main.receive()
     _expect(frames is not None, "no reply to a request of two frames")
+    _expect(len(frames) == 1, f"the reply to a DEALER is one frame, got {len(frames)}")
     _expect((unpack(frames[-1]).get("error") or {}).get("code") == ErrorCode.BAD_REQUEST, "two frames")
+    req = s.context.socket(zmq.REQ)  # REQ is not supported but answered, in REQ framing, with bad_request
+    req.linger = 0
+    if s.credentials is not None:
+        s.credentials.apply(req)
+    req.connect(s.endpoint)
+    try:
+        req.send(encode_request("get_state", {}, "req"))
+        _expect(req.poll(int(1000 * s.timeout)), "a REQ socket's request was not answered in REQ framing")
+        reply = unpack(req.recv_multipart()[-1])
+    finally:
+        req.close(linger=0)
+    _expect((reply.get("error") or {}).get("code") == ErrorCode.BAD_REQUEST, f"a REQ request: {reply!r:.120}")
 
 
 @rule("a request over 1 MiB is dropped unanswered", "1")
@@ -1194,6 +1213,16 @@ def _refusals(s: Suite) -> str:
     s.execute(0.5)  # the arm ends at a via point away from the start, maybe still moving
     before = s.executions()
     s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
+    s.at_start()
+    s.execute(0.5, policy=returning(s.policy))  # back at the start, still moving
+    state = s.state()
+    error = float(np.max(np.abs(np.asarray(state["q"]) - s.policy.start_position)))
+    moving = float(np.max(np.abs(state["qd"])))
+    notes = []
+    if error <= 0.5 * float(s.info["start_tolerance"]) and moving > 4 * AT_REST:
+        s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
+        notes.append(f"refused at the start moving at {moving:.2f} rad/s")
+    before = s.executions()
     # Sent away from the start: the documented order checks safety first, so a server that skipped a check
     # answers not_at_start (or runs nothing) rather than moving
     checked = []
@@ -1212,7 +1241,7 @@ def _refusals(s: Suite) -> str:
         checked.append(what)
     _expect(s.executions() == before, "a refused execute ran")
     _expect("joint boxes" in checked, "a pattern at four times the acceleration passed validate")
-    return "refused: " + ", ".join(checked)
+    return "; ".join(notes + ["unsafe refused: " + ", ".join(checked)])
 
 
 @rule("motion during a job is busy; a stop aborts it", "4, 7", motion=True)
@@ -1361,6 +1390,11 @@ def _latched_motion(s: Suite) -> None:
     s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.STOPPED)
     s.acknowledge()
     s.main.refused("execute", s.execute_body(s.key(0.5), 0.5), ErrorCode.NOT_AT_START)
+    if s.paced:  # a move_to that is held before it ends is not the move the acknowledgement asks for
+        s.start_job("move_to", {"q": s.policy.start_position + np.array([0.3, 0.0, 0.0, 0.0])})
+        time.sleep(0.1)
+        s.main.ok("hold", {"lease_id": s.acquire()})
+        _expect(s.state()["needs_move"] is True, "a move_to aborted by hold cleared needs_move")
     s.at_start()
     job = s.execute(0.5)
     _expect(job["status"] == "done", f"after acknowledge and move_to the rollout ended {job['status']}")
