@@ -685,11 +685,11 @@ def _lapse(s: Suite) -> str:
 
     def held_until(since: float, what: str) -> None:
         """Granted or renewed by the server no earlier than ``since`` (when the request was sent): every
-        state it answers before 0.95 ttl has passed since then must show the lease held."""
+        state it answers before 0.99 ttl has passed since then must show the lease held."""
         while True:
             state = s.state()
             elapsed = time.monotonic() - since  # the server answered at most this long after its renewal
-            if elapsed >= 0.95 * ttl:
+            if elapsed >= 0.99 * ttl:
                 return
             _expect(
                 state["lease_holder"] is not None,
@@ -707,7 +707,7 @@ def _lapse(s: Suite) -> str:
     s.lapse(lease)
     lapsed = time.monotonic() - renewed
     s.main.refused("heartbeat", {"lease_id": lease}, ErrorCode.LEASE_LOST)
-    return f"held 0.95 ttl after acquire and after a heartbeat; gone {lapsed:.2f} s after the heartbeat"
+    return f"held 0.99 ttl after acquire and after a heartbeat; gone {lapsed:.2f} s after the heartbeat"
 
 
 # ---- stop and the latch -------------------------------------------------------------------------------
@@ -1025,7 +1025,8 @@ def _observe_job(s: Suite, job_id: str, mode: str) -> int:
 )
 def _modes(s: Suite) -> str:
     s.at_start()
-    away = s.policy.start_position + np.array([0.2, 0.0, 0.0, 0.0])
+    # unpaced, a move lasts milliseconds of wall time: make it long enough to be seen (1 rad, 4 s of robot time)
+    away = s.policy.start_position + np.array([0.2 if s.paced else 1.0, 0.0, 0.0, 0.0])
     notes = []
     for op, body, mode in (
         ("move_to", {"q": away}, "moving"),
