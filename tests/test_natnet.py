@@ -31,7 +31,7 @@ from jugglelib.tracking.natnet import (
 )
 from jugglelib.tracking.wire import NatNetVersionWarning
 
-VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1)]
+VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)]
 FUZZ = settings(max_examples=max(300, settings().max_examples), suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -318,11 +318,11 @@ def test_precision_timestamp_shifts_the_params_in_4_1_only():
             parse_frame(packet, wrong)
 
 
-@pytest.mark.parametrize("newer", [(4, 2), (4, 4), (5, 0), (4, 2, 0, 0)])
-def test_streams_newer_than_4_1_are_read_with_the_4_1_layout_and_warned_once(newer, monkeypatch):
-    """The SDK's rule: ``major == 4 && minor > 0 || major > 4`` reads the 4.1 layout. A hand-made 4.1
-    packet parses identically as 4.2, 4.4 and 5.0; the warning comes once per version, and 3.x/4.0/4.1
-    (checked versions) never warn."""
+@pytest.mark.parametrize("newer", [(4, 3), (4, 4), (5, 0), (4, 3, 0, 0)])
+def test_streams_newer_than_4_2_are_read_with_the_4_1_frame_layout_and_warned_once(newer, monkeypatch):
+    """The SDK's rule: ``major == 4 && minor > 0 || major > 4`` reads the 4.1 frame layout (4.2 changed
+    data descriptions only). A hand-made 4.1 packet parses identically as 4.3, 4.4 and 5.0; the warning
+    comes once per version, and 3.x/4.0/4.1/4.2 (checked versions) never warn."""
     monkeypatch.setattr(wire, "_WARNED", set())
     packet = hand_packet(SPEC, (4, 1))
     with pytest.warns(NatNetVersionWarning, match=f"{newer[0]}.{newer[1]} is newer"):

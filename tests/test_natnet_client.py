@@ -118,7 +118,8 @@ def test_marker_set_balls_and_keepalive_and_commands():
         assert [a.kind for a in balls.assets] == ["marker_set", "marker_set"]
         assert client.command("FrameRate").value == RATE
         assert client.command("Bitstream").text == "Bitstream,3.1"
-        assert client.command("TimelinePlay") == msg.Empty(msg.NAT_UNRECOGNIZED_REQUEST)
+        assert client.command("TimelinePlay").code == 0  # Motive's command; the twin plays already
+        assert client.command("StartRecording") == msg.Empty(msg.NAT_UNRECOGNIZED_REQUEST)
         player = Player(server, twin.frame_at, len(twin))
         frames = collect(client, len(twin))
         player.wait()

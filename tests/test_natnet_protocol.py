@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from jugglelib.tracking import messages as msg
 from jugglelib.tracking.modeldef import (
+    IDENTITY,
     AssetDescription,
     CameraDescription,
     DeviceDescription,
@@ -33,7 +34,7 @@ from jugglelib.tracking.modeldef import (
 )
 from jugglelib.tracking.wire import NatNetError
 
-VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1)]
+VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)]
 FUZZ = settings(max_examples=max(300, settings().max_examples), suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -130,10 +131,21 @@ def test_responses_numbers_and_strings():
     assert msg.parse_message(pk("HH", 8, 3) + name("hi")) == msg.MessageString("hi")
     with pytest.raises(NatNetError, match="response"):
         msg.encode_message(msg.Response(text="abc"))  # 4 bytes with the NUL would read as a number
+    # strings with or without their NUL, NUL padding after it (Motive's Bitstream answer has none)
+    assert msg.parse_message(pk("HH", 2, 3) + b"abc") == msg.Request("abc")
+    assert msg.parse_message(pk("HH", 2, 5) + b"ab\0\0\0") == msg.Request("ab")
+    bare = msg.parse_message(pk("HH", 3, 13) + b"Bitstream,4.1")
+    assert bare == msg.Response(text="Bitstream,4.1") and bare.nul is False
+    assert (
+        msg.encode_message(msg.Response(text="Bitstream,4.2", nul=False))
+        == pk("HH", 3, 13) + b"Bitstream,4.2"
+    )
+    with pytest.raises(NatNetError, match="reads as a number"):
+        msg.encode_message(msg.Response(text="abcd", nul=False))
     for bad, match in (
-        (pk("HH", 2, 3) + b"abc", "NUL"),  # no terminator
         (pk("HH", 2, 5) + b"ab\0cd", "after the string"),
-        (pk("HH", 10, 2) + b"\0\0", "no payload"),
+        (pk("HH", 12, 4) + bytes(4), "echo_request"),
+        (pk("HH", 13, 8) + bytes(8), "echo_response"),
         (pk("HH", 55, 0), "message id"),
         (pk("HH", 0, 10) + bytes(10), "connect"),
         (pk("HH", 7, 0), "version"),  # a frame needs the stream's version
@@ -145,12 +157,20 @@ def test_responses_numbers_and_strings():
 # ------------------------------------------------------------------------------ model definitions
 
 
-def hand_rigid_body(body_name, rid, parent, offset, markers, version) -> bytes:
-    out = name(body_name) + pk("ii", rid, parent) + pk("3f", *offset) + pk("i", len(markers))
+def hand_rigid_body(body_name, rid, parent, offset, markers, version, rotation=(0, 0, 0, 1)) -> bytes:
+    """As NatNetTypes.h's sRigidBodyDescription: the rotation offset (qx, qy, qz, qw) follows the
+    position offset from NatNet 4.2 on (SDK 4.2 PacketClient.cpp reads it for 4.2+)."""
+    out = name(body_name) + pk("ii", rid, parent) + pk("3f", *offset)
+    if version >= (4, 2):
+        out += pk("4f", *rotation)
+    out += pk("i", len(markers))
     out += b"".join(pk("3f", *m[0]) for m in markers) + b"".join(pk("i", m[1]) for m in markers)
     if version >= (4, 0):
         out += b"".join(name(m[2]) for m in markers)
     return out
+
+
+BALL1_ROTATION = (0.0, 0.0, 0.6, 0.8)  # a 4.2 rotation offset (compared through float32)
 
 
 def hand_model_definitions(version) -> bytes:
@@ -158,7 +178,12 @@ def hand_model_definitions(version) -> bytes:
     sized = version >= (4, 1)
     items = [
         (0, name("ball_set") + pk("i", 2) + name("m1") + name("m2")),
-        (1, hand_rigid_body("ball1", 7, -1, (0.1, 0.2, 0.3), [((0.0, 0.01, 0.0), 0, "tape")], version)),
+        (
+            1,
+            hand_rigid_body(
+                "ball1", 7, -1, (0.1, 0.2, 0.3), [((0.0, 0.01, 0.0), 0, "tape")], version, BALL1_ROTATION
+            ),
+        ),
         (
             2,
             name("skel")
@@ -209,6 +234,7 @@ def expected_definitions(version) -> ModelDefinitions:
                 -1,
                 tuple(map(f32, (0.1, 0.2, 0.3))),
                 (RigidBodyMarker((0.0, f32(0.01), 0.0), 0, "tape" if names else ""),),
+                tuple(map(f32, BALL1_ROTATION)) if version >= (4, 2) else IDENTITY,
             ),
             SkeletonDescription(
                 "skel",
@@ -252,8 +278,9 @@ def test_model_definitions_golden_every_kind(version):
     assert defs.names()["RigidBody"] == ["ball1"] and defs.rigid_bodies[0].parent_id == -1
 
 
-@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("version", [v for v in VERSIONS if v <= (4, 1)])
 def test_official_client_reads_jugglelib_model_definitions(version):
+    """natnetsdk 4.1.1 predates NatNet 4.2 (it reads 4.2 descriptions without the rotation offset)."""
     defs = expected_definitions(version)
     packet = encode_model_definitions(defs, version)
     with contextlib.redirect_stdout(io.StringIO()):
@@ -329,12 +356,18 @@ def expect_clean(data: bytes, version):
     except NatNetError as exc:
         assert exc.field and str(exc).startswith("NatNet ")
         return None
+    if isinstance(message, msg.Response) and message.text is not None:
+        size = len(message.text.encode("utf-8", "surrogateescape")) + message.nul
+        if size == 4:  # text padded with NULs past 4 bytes: re-encoded it would read as a number
+            return message
     again = msg.encode_message(message, version)
-    if isinstance(message, msg.Connect):  # its padding is read and dropped; the encoder writes the SDK's
+    if isinstance(message, msg.Request | msg.Response | msg.MessageString) and (
+        isinstance(message, msg.Request | msg.MessageString) or message.text is not None
+    ):  # with or without its NUL, NUL padding dropped: the same text
+        assert again[4:].rstrip(b"\0") == bytes(data[4:]).rstrip(b"\0")
+    elif isinstance(message, msg.Connect):  # its padding is read and dropped; the encoder writes the SDK's
         assert len(data) in (4, *range(4 + 269, 4 + msg.MAX_CONNECT_PAYLOAD_BYTES + 1))
-    elif isinstance(message, msg.Empty):  # the SDK's trailing NUL
-        assert len(data) - len(again) in (0, 1)
-    else:
+    else:  # (an Empty keeps whatever payload came with it)
         assert len(again) == len(data)
     return message
 
@@ -350,7 +383,9 @@ def test_fuzz_command_channel_random_bytes(data, version):
 
 @FUZZ
 @given(
-    mid=st.sampled_from([0, 1, 2, 3, 4, 5, 6, 8, 9, 10, 100]), body=st.binary(max_size=400), version=versions
+    mid=st.sampled_from([0, 1, 2, 3, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 100]),
+    body=st.binary(max_size=400),
+    version=versions,
 )
 def test_fuzz_command_channel_bodies(mid, body, version):
     """Random payloads behind each command-channel message id (and the model definitions')."""
@@ -397,14 +432,17 @@ def repeated(n: int):
     return st.lists(finite32, min_size=1, max_size=5).map(lambda v: tuple((v * n)[:n]))
 
 
-def rigid_body_descriptions(names: bool):
+def rigid_body_descriptions(names: bool, rotations: bool):
     marker = st.builds(RigidBodyMarker, vec3, i32, text if names else st.just(""))
-    return st.builds(RigidBodyDescription, text, i32, i32, vec3, st.lists(marker, **small).map(tuple))
+    rotation = st.tuples(finite32, finite32, finite32, finite32) if rotations else st.just(IDENTITY)
+    return st.builds(
+        RigidBodyDescription, text, i32, i32, vec3, st.lists(marker, **small).map(tuple), rotation
+    )
 
 
 @st.composite
 def definitions(draw, version):
-    rb = rigid_body_descriptions(version >= (4, 0))
+    rb = rigid_body_descriptions(version >= (4, 0), version >= (4, 2))
     names = st.lists(text, **small).map(tuple)
     kinds = [
         st.builds(MarkerSetDescription, text, names),

@@ -18,7 +18,14 @@ from pathlib import Path
 from jugglelib import validate
 from jugglelib.cli.types import integer, policy_file, positive_float
 from jugglelib.io import atomic_write_json
-from jugglelib.tracking.server import DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, NatNetServer, Player
+from jugglelib.tracking.server import (
+    DEFAULT_COMMAND_PORT,
+    DEFAULT_DATA_PORT,
+    MODE_EDIT,
+    MODE_LIVE,
+    NatNetServer,
+    Player,
+)
 
 MIN_RATE, MAX_RATE = 120.0, 360.0  # Hz, the camera rates a juggling setup streams at (Motive: 30 to 360+)
 
@@ -107,8 +114,12 @@ def add_server_options(parser, *, prefix: str = "natnet-") -> None:
     )
 
 
-def make_server(args, model_definitions, *, prefix: str = "natnet_", version=(4, 1)) -> NatNetServer:
+def make_server(
+    args, model_definitions, *, prefix: str = "natnet_", version=(4, 1), mode: int = MODE_LIVE
+) -> NatNetServer:
+    """``mode``: what ``CurrentMode`` answers (the recorded twin plays a take: MODE_EDIT)."""
     return NatNetServer(
+        mode=mode,
         interface=getattr(args, f"{prefix}interface"),
         command_port=getattr(args, f"{prefix}command_port"),
         data_port=getattr(args, f"{prefix}data_port"),
@@ -162,7 +173,9 @@ def _natnet_twin(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    with make_server(args, twin.model_definitions(), prefix="", version=args.version) as server:
+    with make_server(
+        args, twin.model_definitions(), prefix="", version=args.version, mode=MODE_EDIT
+    ) as server:
         ready = {
             "event": "ready",
             "pid": os.getpid(),

@@ -11,18 +11,31 @@ ids and payloads ([natnet-sdk, ``NatNetTypes.h``: ``sSender``, ``sSender_Server`
                                   clients) means the same as all zeros
     1   NAT_SERVERINFO            sSender, then (NatNet 3.0+ servers) u64 high-resolution clock frequency
                                   [ticks/s], u16 data port, bool multicast, u8[4] multicast group: 279 bytes
-    2   NAT_REQUEST               a NUL-terminated command string ("Bitstream", "FrameRate", ...)
-    3   NAT_RESPONSE              4 bytes: a number (i32, or f32 for some commands); else a NUL-terminated
-                                  string ("Bitstream,4.1")
-    4   NAT_REQUEST_MODELDEF      empty             -> NAT_MODELDEF (:mod:`jugglelib.tracking.modeldef`)
-    6   NAT_REQUEST_FRAMEOFDATA   empty             -> NAT_FRAMEOFDATA (:mod:`jugglelib.tracking.natnet`)
-    8   NAT_MESSAGESTRING         a NUL-terminated string from the server
-    9   NAT_DISCONNECT            empty
-    10  NAT_KEEPALIVE             empty; a unicast client sends it so the server keeps sending it frames
-    100 NAT_UNRECOGNIZED_REQUEST  empty; the server's answer to a request it does not know
+    2   NAT_REQUEST               a command string ("Bitstream", "FrameRate", ...)
+    3   NAT_RESPONSE              4 bytes: a number (i32, or f32 for some commands); else a string
+                                  ("Bitstream,4.1": Motive sends it without a NUL, see below)
+    4   NAT_REQUEST_MODELDEF      no payload needed -> NAT_MODELDEF (:mod:`jugglelib.tracking.modeldef`)
+    6   NAT_REQUEST_FRAMEOFDATA   no payload needed -> NAT_FRAMEOFDATA (:mod:`jugglelib.tracking.natnet`)
+    8   NAT_MESSAGESTRING         a string from the server
+    9   NAT_DISCONNECT            no payload needed
+    10  NAT_KEEPALIVE             no payload needed; a unicast client sends it so the server keeps sending
+                                  it frames
+    11  NAT_DISCONNECTBYTIMEOUT   no payload needed
+    12  NAT_ECHOREQUEST           u64 the client's timestamp       -> NAT_ECHORESPONSE
+    13  NAT_ECHORESPONSE          u64 the request's timestamp, echoed; u64 the server's clock when the
+                                  request arrived [python-natnet, ``EchoRequestMessage.py``,
+                                  ``EchoResponseMessage.py``]
+    14  NAT_DISCOVERY             kept as its bytes
+    100 NAT_UNRECOGNIZED_REQUEST  no payload; the server's answer to a request it does not know
 
-"Empty" payloads may hold one NUL byte: the SDK's Python client appends one to every request. The header's
-declared payload size is not trusted (the datagram's length is); every byte must be accounted for.
+Ids 11 to 14 are those of [natnet-sdk, ``NatNetTypes.h``]. Messages without a payload of their own
+(:class:`Empty`) keep whatever payload a client sends: the SDK's Python client appends one NUL to every
+request, and OptiTrack's ``libNatNet`` sends its 264-byte ``sSender`` with NAT_KEEPALIVE and 4 bytes
+(0xFFFFFFFF) with NAT_REQUEST_MODELDEF (seen on the wire from ``libNatNet`` 4.1.0, see ``docs/natnet.md``).
+Strings are read with or without their NUL (NUL bytes after the text are padding); the SDK's Python
+client cannot read a ``Bitstream,M.m`` answer that has one (``int("1\0")`` fails in its command thread),
+so a server answers it without. The header's declared payload size is not trusted (the datagram's length
+is); every byte must be accounted for.
 :func:`parse_message` reads any of these, a frame or a model definition message (the last two need the
 stream's version), and raises :class:`~jugglelib.tracking.wire.NatNetError` for anything else.
 """
@@ -31,7 +44,7 @@ from __future__ import annotations
 
 import ipaddress
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from jugglelib import validate
 from jugglelib.tracking import wire
@@ -47,6 +60,10 @@ from jugglelib.tracking.wire import MAX_NAME_BYTES, NatNetError, Reader
 __all__ = [
     "NAT_CONNECT",
     "NAT_DISCONNECT",
+    "NAT_DISCONNECTBYTIMEOUT",
+    "NAT_DISCOVERY",
+    "NAT_ECHOREQUEST",
+    "NAT_ECHORESPONSE",
     "NAT_KEEPALIVE",
     "NAT_MESSAGESTRING",
     "NAT_REQUEST",
@@ -56,6 +73,8 @@ __all__ = [
     "NAT_SERVERINFO",
     "NAT_UNRECOGNIZED_REQUEST",
     "Connect",
+    "EchoRequest",
+    "EchoResponse",
     "Empty",
     "MessageString",
     "Request",
@@ -74,14 +93,22 @@ NAT_REQUEST_FRAMEOFDATA = 6
 NAT_MESSAGESTRING = 8
 NAT_DISCONNECT = 9
 NAT_KEEPALIVE = 10
+NAT_DISCONNECTBYTIMEOUT = 11
+NAT_ECHOREQUEST = 12
+NAT_ECHORESPONSE = 13
+NAT_DISCOVERY = 14
 NAT_UNRECOGNIZED_REQUEST = 100
 EMPTY_MESSAGES = (
     NAT_REQUEST_MODELDEF,
     NAT_REQUEST_FRAMEOFDATA,
     NAT_DISCONNECT,
     NAT_KEEPALIVE,
+    NAT_DISCONNECTBYTIMEOUT,
+    NAT_DISCOVERY,
     NAT_UNRECOGNIZED_REQUEST,
 )
+_U64 = struct.Struct("<Q")
+_ECHO_RESPONSE = struct.Struct("<QQ")
 
 _SENDER = struct.Struct(f"<{MAX_NAME_BYTES}s4B4B")  # 264 bytes
 _SERVER_TAIL = struct.Struct("<QH?4B")  # 15 bytes
@@ -157,10 +184,12 @@ class Request:
 
 @dataclass(frozen=True)
 class Response:
-    """NAT_RESPONSE: ``raw`` is the 4-byte number, or None and ``text`` holds the string."""
+    """NAT_RESPONSE: ``raw`` is the 4-byte number, or None and ``text`` holds the string; ``nul``: the
+    string is sent with its NUL (parsed: whether it came with one; not compared)."""
 
     text: str | None = None
     raw: bytes | None = None
+    nul: bool = field(default=True, compare=False)
 
     @property
     def code(self) -> int | None:
@@ -190,10 +219,27 @@ class MessageString:
 
 @dataclass(frozen=True)
 class Empty:
-    """A message without payload: ``message_id`` one of NAT_REQUEST_MODELDEF, NAT_REQUEST_FRAMEOFDATA,
-    NAT_DISCONNECT, NAT_KEEPALIVE, NAT_UNRECOGNIZED_REQUEST."""
+    """A message without a payload of its own: ``message_id`` one of :data:`EMPTY_MESSAGES`; ``payload``
+    the bytes a sender put there anyway (kept, not interpreted)."""
 
     message_id: int
+    payload: bytes = field(default=b"", compare=False)
+
+
+@dataclass(frozen=True)
+class EchoRequest:
+    """NAT_ECHOREQUEST: ``timestamp``, the client's clock (u64, the client's own units)."""
+
+    timestamp: int
+
+
+@dataclass(frozen=True)
+class EchoResponse:
+    """NAT_ECHORESPONSE: the request's ``request_timestamp`` echoed, and ``received_timestamp``, the
+    server's clock (ticks of its NAT_SERVERINFO clock frequency) when the request arrived."""
+
+    request_timestamp: int
+    received_timestamp: int
 
 
 # ------------------------------------------------------------------------------------------------ parsing
@@ -240,29 +286,44 @@ def _server_info(r: Reader) -> ServerInfo:
     )
 
 
+def _terminated_string(r: Reader, name: str) -> tuple[str, bool]:
+    """The rest of the payload as a string, with or without its NUL; NUL bytes after it are padding."""
+    start = r.take(r.left(), name)
+    raw = bytes(r.buf[start : r.pos])
+    nul = raw.find(b"\0")
+    if nul < 0:
+        return raw.decode("utf-8", "surrogateescape"), False
+    if raw[nul:].strip(b"\0"):
+        raise NatNetError(name, start + nul, f"{len(raw) - nul - 1} bytes after the string's NUL terminator")
+    return raw[:nul].decode("utf-8", "surrogateescape"), True
+
+
 def _string(r: Reader, name: str) -> str:
-    text = r.text(name, r.left())
-    if r.left():
-        raise NatNetError(name, r.pos, f"{r.left()} bytes after the string's NUL terminator")
-    return text
+    return _terminated_string(r, name)[0]
 
 
 def _response(r: Reader) -> Response:
     if r.left() == 4:
         return Response(raw=bytes(r.buf[r.take(4, "response") : r.pos]))
-    return Response(text=_string(r, "response.text"))
+    text, nul = _terminated_string(r, "response.text")
+    return Response(text=text, nul=nul)
 
 
 def _empty(r: Reader, mid: int) -> Empty:
-    if r.left() > 1 or (r.left() == 1 and r.buf[r.pos] != 0):
-        raise NatNetError("payload", r.pos, f"message {mid} has no payload, got {r.left()} bytes")
-    r.take(r.left(), "payload")
-    return Empty(mid)
+    start = r.take(r.left(), "payload")
+    return Empty(mid, bytes(r.buf[start : r.pos]))
+
+
+def _fixed(r: Reader, st: struct.Struct, name: str) -> tuple:
+    if r.left() != st.size:
+        raise NatNetError(name, r.pos, f"payload of {r.left()} bytes; must be {st.size}")
+    return r.unpack(st, name)
 
 
 def parse_message(data: bytes | bytearray | memoryview, version=None):
     """Any NatNet datagram as its message: :class:`Connect`, :class:`ServerInfo`, :class:`Request`,
-    :class:`Response`, :class:`MessageString`, :class:`Empty`, or (with the stream's ``version``) a
+    :class:`Response`, :class:`MessageString`, :class:`EchoRequest`, :class:`EchoResponse`,
+    :class:`Empty`, or (with the stream's ``version``) a
     :class:`~jugglelib.tracking.natnet.Frame` or :class:`~jugglelib.tracking.modeldef.ModelDefinitions`."""
     buf = wire.as_buffer(data)
     mid = wire.message_id(buf)
@@ -281,6 +342,10 @@ def parse_message(data: bytes | bytearray | memoryview, version=None):
         message = _response(r)
     elif mid == NAT_MESSAGESTRING:
         message = MessageString(_string(r, "message_string.text"))
+    elif mid == NAT_ECHOREQUEST:
+        message = EchoRequest(*_fixed(r, _U64, "echo_request"))
+    elif mid == NAT_ECHORESPONSE:
+        message = EchoResponse(*_fixed(r, _ECHO_RESPONSE, "echo_response"))
     elif mid in EMPTY_MESSAGES:
         message = _empty(r, mid)
     else:
@@ -342,15 +407,24 @@ def encode_message(message, version=None) -> bytes:
                 raise NatNetError("response", None, f"a numeric response has 4 bytes, got {len(message.raw)}")
             return wire.packet(NAT_RESPONSE, bytes(message.raw))
         payload = _text(message.text or "", "response.text")
+        if not message.nul:
+            payload = payload[:-1]
         if len(payload) == 4:
             raise NatNetError(
-                "response.text", None, f"{message.text!r}: a 3-character string reads as a number"
+                "response.text", None, f"{message.text!r}: a 4-byte string response reads as a number"
             )
         return wire.packet(NAT_RESPONSE, payload)
     if isinstance(message, MessageString):
         return wire.packet(NAT_MESSAGESTRING, _text(message.text, "message_string.text"))
+    if isinstance(message, EchoRequest):
+        return wire.packet(NAT_ECHOREQUEST, wire.pack(_U64, "echo_request", message.timestamp))
+    if isinstance(message, EchoResponse):
+        return wire.packet(
+            NAT_ECHORESPONSE,
+            wire.pack(_ECHO_RESPONSE, "echo_response", message.request_timestamp, message.received_timestamp),
+        )
     if isinstance(message, Empty):
         if message.message_id not in EMPTY_MESSAGES:
             raise NatNetError("message_id", None, f"{message.message_id} is not a message without payload")
-        return wire.packet(message.message_id, b"")
+        return wire.packet(message.message_id, bytes(message.payload))
     raise NatNetError("message", None, f"{type(message).__name__} is not a NatNet message")

@@ -10,6 +10,7 @@ the NUL, like every string of the SDK; ``i32`` signed, ``f32`` float)::
 
     0 marker set   name;  i32 n;  n x name (the markers' names)
     1 rigid body   name;  i32 id;  i32 parent id (-1: none);  3 f32 offset from the parent [m];
+                   [NatNet 4.2 and newer: 4 f32 rotation offset from the parent (qx, qy, qz, qw)]
                    i32 n;  n x 3 f32 marker offsets [m];  n x i32 active labels;
                    [NatNet 4.0 and newer: n x name (the markers' names)]
     2 skeleton     name;  i32 id;  i32 n;  n x rigid body description (the bones)
@@ -24,7 +25,9 @@ the NUL, like every string of the SDK; ``i32`` signed, ``f32`` float)::
 
 Sources: [natnetsdk] (NatNet SDK 4.1's Python sample ``NatNetClient.py``: ``__unpack_data_descriptions`` reads the byte
 size for ``major == 4 and minor >= 1 or major > 4``; ``__unpack_rigid_body_description`` reads the marker
-names for ``major >= 4``; ``__unpack_force_plate_description``, ``__unpack_device_description``,
+names for ``major >= 4``; SDK 4.3's ``NatNetClient.py`` reads the rotation offset for ``major == 4 and
+minor >= 2``, as does SDK 4.2's ``PacketClient.cpp`` ``UnpackRigidBodyDescription`` for ``major > 4 ||
+major == 4 && minor >= 2``; ``__unpack_force_plate_description``, ``__unpack_device_description``,
 ``__unpack_camera_description``, ``__unpack_asset_description``, ``__unpack_marker_description``), and
 [natnet-sdk, ``NatNetTypes.h``: ``MAX_NAMELENGTH`` 256).
 
@@ -67,6 +70,8 @@ _CORNERS = struct.Struct("<12f")
 _MARKER_TAIL = struct.Struct("<i3ffH")  # marker description after its name: id, position, size, params
 
 Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
 
 
 class MarkerSetDescription(NamedTuple):
@@ -83,13 +88,15 @@ class RigidBodyMarker(NamedTuple):
 
 
 class RigidBodyDescription(NamedTuple):
-    """A rigid body (or a skeleton's bone, an asset's body): ``parent_id`` -1 for none, ``offset`` (m)."""
+    """A rigid body (or a skeleton's bone, an asset's body): ``parent_id`` -1 for none, ``offset`` (m),
+    ``rotation_offset`` (qx, qy, qz, qw) from the parent (NatNet 4.2+; the identity before)."""
 
     name: str
     id: int
     parent_id: int = -1
     offset: Vec3 = (0.0, 0.0, 0.0)
     markers: tuple[RigidBodyMarker, ...] = ()
+    rotation_offset: Quat = IDENTITY
 
 
 class SkeletonDescription(NamedTuple):
@@ -189,6 +196,22 @@ class ModelDefinitions(NamedTuple):
     def assets(self) -> tuple[AssetDescription, ...]:
         return self.of(AssetDescription)
 
+    def as_streamed(self, version) -> ModelDefinitions:
+        """These descriptions as a server streaming NatNet ``version`` can send them: what the version's
+        layout has no field for is left out (marker names before 4.0, rotation offsets before 4.2), as
+        Motive leaves it out of an older bitstream. Descriptions of unknown type need 4.1's byte sizes and
+        are left out before 4.1."""
+        layout = wire.layout(version)
+        if layout.marker_names and layout.rotation_offsets:
+            return self
+        return ModelDefinitions(
+            tuple(
+                _as_streamed(d, layout)
+                for d in self.descriptions
+                if layout.v41 or not isinstance(d, UnknownDescription)
+            )
+        )
+
     def names(self) -> dict[str, list[str]]:
         """The named descriptions by kind (for messages: what the server has)."""
         out: dict[str, list[str]] = {}
@@ -196,6 +219,22 @@ class ModelDefinitions(NamedTuple):
             if hasattr(d, "name"):
                 out.setdefault(type(d).__name__.removesuffix("Description"), []).append(d.name)
         return out
+
+
+def _body_as_streamed(d: RigidBodyDescription, layout) -> RigidBodyDescription:
+    if not layout.marker_names:
+        d = d._replace(markers=tuple(m._replace(name="") for m in d.markers))
+    return d if layout.rotation_offsets else d._replace(rotation_offset=IDENTITY)
+
+
+def _as_streamed(d, layout):
+    if isinstance(d, RigidBodyDescription):
+        return _body_as_streamed(d, layout)
+    if isinstance(d, SkeletonDescription):
+        return d._replace(bones=tuple(_body_as_streamed(b, layout) for b in d.bones))
+    if isinstance(d, AssetDescription):
+        return d._replace(rigid_bodies=tuple(_body_as_streamed(b, layout) for b in d.rigid_bodies))
+    return d
 
 
 # ------------------------------------------------------------------------------------------------ parsing
@@ -218,15 +257,16 @@ def _rigid_body(r: Reader, layout, name: str) -> RigidBodyDescription:
     body_name = r.name(f"{name}.name")
     rid, parent = r.unpack(struct.Struct("<ii"), f"{name}.id")
     offset = _vec3(r, f"{name}.offset")
+    rotation = r.unpack(QUAT, f"{name}.rotation_offset") if layout.rotation_offsets else IDENTITY
     n = r.count(f"{name}.markers.count", 16 + (1 if layout.marker_names else 0))
     offsets = tuple(r.records(VEC3, n, f"{name}.markers.offsets"))
     labels = tuple(v for (v,) in r.records(I32, n, f"{name}.markers.active_labels"))
     names = tuple(r.name(f"{name}.markers[{i}].name") for i in range(n)) if layout.marker_names else ("",) * n
     markers = tuple(RigidBodyMarker(*m) for m in zip(offsets, labels, names, strict=True))
-    return RigidBodyDescription(body_name, rid, parent, offset, markers)
+    return RigidBodyDescription(body_name, rid, parent, offset, markers, rotation)
 
 
-_RB_MIN_BYTES = 1 + 4 + 4 + 12 + 4
+_RB_MIN_BYTES = 1 + 4 + 4 + 12 + 4  # (a 4.2 body has 16 more: this bound holds for every version)
 
 
 def _rigid_bodies(r: Reader, layout, name: str) -> tuple[RigidBodyDescription, ...]:
@@ -345,8 +385,17 @@ def _enc_rigid_body(d: RigidBodyDescription, layout, name: str) -> bytes:
         wire.name_bytes(d.name, f"{name}.name"),
         wire.pack("<ii", f"{name}.id", d.id, d.parent_id),
         wire.pack(VEC3, f"{name}.offset", *d.offset),
-        wire.count(len(markers), f"{name}.markers.count"),
     ]
+    if layout.rotation_offsets:
+        out.append(wire.pack(QUAT, f"{name}.rotation_offset", *d.rotation_offset))
+    elif tuple(d.rotation_offset) != IDENTITY:
+        raise NatNetError(
+            f"{name}.rotation_offset",
+            None,
+            f"{tuple(d.rotation_offset)}: NatNet {layout.version[0]}.{layout.version[1]} has no rotation "
+            "offsets (4.2+); ModelDefinitions.as_streamed leaves them out",
+        )
+    out.append(wire.count(len(markers), f"{name}.markers.count"))
     out += [wire.pack(VEC3, f"{name}.markers[{i}].offset", *m.offset) for i, m in enumerate(markers)]
     out += [
         wire.pack(I32, f"{name}.markers[{i}].active_label", m.active_label) for i, m in enumerate(markers)
@@ -357,7 +406,8 @@ def _enc_rigid_body(d: RigidBodyDescription, layout, name: str) -> bytes:
         raise NatNetError(
             f"{name}.markers",
             None,
-            f"NatNet {layout.version[0]}.{layout.version[1]} has no marker names (4.0+)",
+            f"NatNet {layout.version[0]}.{layout.version[1]} has no marker names (4.0+); "
+            "ModelDefinitions.as_streamed leaves them out",
         )
     return b"".join(out)
 

@@ -10,21 +10,39 @@ address each request came from:
   never announces, and its command thread unpacks frames);
 * NAT_KEEPALIVE: the client stays subscribed. A unicast client not heard from for ``client_timeout``
   seconds is dropped, as Motive drops clients that stop sending keep-alives; NAT_DISCONNECT drops it now;
-* NAT_REQUEST_MODELDEF with NAT_MODELDEF; NAT_REQUEST_FRAMEOFDATA with the latest frame;
-* NAT_REQUEST strings: ``Bitstream`` (answered ``Bitstream,M.m``), ``Bitstream,M.m`` (switch the stream
-  version: frames, model definitions and NAT_SERVERINFO follow it; answered 0, or 1 when the version is not
-  supported), ``FrameRate`` (answered with the rate as f32); anything else, and any message a server does
-  not take, gets NAT_UNRECOGNIZED_REQUEST.
+  The reply goes out before the client is subscribed, so a client's first frame never arrives before
+  the server info that says how to read it;
+* NAT_REQUEST_MODELDEF with NAT_MODELDEF (what the stream's version can carry:
+  :meth:`~jugglelib.tracking.modeldef.ModelDefinitions.as_streamed`); NAT_REQUEST_FRAMEOFDATA with the
+  latest frame; whatever payload the client put on these or on NAT_KEEPALIVE is ignored (``libNatNet``
+  sends some);
+* NAT_ECHOREQUEST with NAT_ECHORESPONSE: the client's timestamp echoed and the server's clock
+  (:data:`TICKS_PER_SECOND`) when the request arrived, for the client's clock sync;
+* NAT_REQUEST strings (:meth:`NatNetServer.command_response`, Motive's commands where the twin has the
+  state): ``Bitstream`` (answered ``Bitstream,M.m`` without a NUL), ``Bitstream,M.m[.r[.b]]`` (switch the
+  stream version: frames, model definitions and NAT_SERVERINFO follow it; answered 0, or 1 for a version
+  not in :data:`~jugglelib.tracking.wire.CHECKED_VERSIONS`), ``FrameRate`` (f32 Hz),
+  ``UnitsToMillimeters`` (f32 1000: the twin's units are metres), ``CurrentMode`` (i32, :data:`MODE_LIVE`,
+  :data:`MODE_RECORDING` or :data:`MODE_EDIT`), ``TimelinePlay``, ``TimelineStop``,
+  ``SetPlaybackStartFrame,N``, ``SetPlaybackStopFrame,N``, ``SetPlaybackCurrentFrame,N``,
+  ``SetPlaybackLooping,0|1`` (the :class:`Timeline` a :class:`Player` follows; answered 0, or 1 for a bad
+  argument), ``GetProperty,node,name`` (a string) and ``SetProperty,node,name,value`` (0, or 1 for a
+  property the twin does not hold or cannot set; :meth:`NatNetServer.properties`), ``Disconnect`` (as
+  NAT_DISCONNECT; answered 0). Anything else, and any message a server does not take, gets
+  NAT_UNRECOGNIZED_REQUEST, as Motive answers an unknown command.
 
 Frames (:meth:`NatNetServer.send_frame`) go from the data socket to every live unicast client, or in
 multicast to ``multicast_group:data_port`` on ``interface`` (TTL 1, looped back to this host). Malformed
 requests are counted and otherwise ignored, and each address is held to ``max_requests_per_second``
-(a flood of requests costs the server nothing but the reading).
+(a flood of requests costs the server nothing but the reading). An exception while answering a request
+never stops the command thread: it is logged and counted (:attr:`ServerStats.errors`), the request is
+answered with NAT_UNRECOGNIZED_REQUEST where it was read, and the thread goes on.
 """
 
 from __future__ import annotations
 
 import ipaddress
+import logging
 import select
 import socket
 import threading
@@ -36,12 +54,17 @@ from jugglelib import validate
 from jugglelib.tracking import messages as msg
 from jugglelib.tracking.modeldef import ModelDefinitions
 from jugglelib.tracking.natnet import Frame
-from jugglelib.tracking.wire import MAX_PACKET_BYTES, NatNetError, check_version
+from jugglelib.tracking.wire import CHECKED_VERSIONS, MAX_PACKET_BYTES, NatNetError, check_version
+
+log = logging.getLogger(__name__)
 
 DEFAULT_COMMAND_PORT = 1510  # Motive's defaults [natnet-docs, NatNet 4.1]
 DEFAULT_DATA_PORT = 1511
 DEFAULT_MULTICAST_GROUP = "239.255.42.99"
 TICKS_PER_SECOND = 10_000_000  # the twin's stand-in for the host high-resolution clock
+MODE_LIVE, MODE_RECORDING, MODE_EDIT = 0, 1, 2  # "CurrentMode" answers [natnet-docs, Remote Requests]
+UNITS_TO_MILLIMETERS = 1000.0  # the twin's positions are in metres
+MAX_PROPERTIES = 256  # SetProperty entries held (this project's choice: bounded memory)
 
 
 class ServerError(validate.InputError):
@@ -79,7 +102,21 @@ class ServerStats:
     send_errors: int = 0
     clients_dropped: int = 0
     unrecognized: int = 0
+    errors: int = 0  # exceptions while answering a request (logged; the command thread goes on)
     by_message: dict = field(default_factory=dict)
+
+
+@dataclass
+class Timeline:
+    """Motive's playback controls as the twin holds them (``TimelinePlay``/``TimelineStop``,
+    ``SetPlayback*``); a :class:`Player` follows them. ``stop_frame``/``looping`` None: the Player's own
+    count and loop setting; ``seek``: a ``SetPlaybackCurrentFrame`` not yet taken up by the Player."""
+
+    playing: bool = True
+    start_frame: int = 0
+    stop_frame: int | None = None
+    looping: bool | None = None
+    seek: int | None = None
 
 
 class NatNetServer:
@@ -104,6 +141,7 @@ class NatNetServer:
         client_timeout: float = 5.0,
         max_clients: int = 32,
         max_requests_per_second: int = 2000,
+        mode: int = MODE_LIVE,
     ):
         self.interface = ipv4(interface, "interface", error=ServerError, multicast=False)
         self.multicast_group = (
@@ -123,6 +161,9 @@ class NatNetServer:
         self.max_requests = validate.integer(
             max_requests_per_second, "max_requests_per_second", minimum=1, error=ServerError
         )
+        self.mode = validate.integer(mode, "mode", minimum=MODE_LIVE, maximum=MODE_EDIT, error=ServerError)
+        self.timeline = Timeline()
+        self._properties: dict[tuple[str, str], str] = {}
         self.stats = ServerStats()
         self._lock = threading.Lock()
         self._clients: dict[tuple[str, int], float] = {}  # address -> last heard (monotonic s)
@@ -251,25 +292,51 @@ class NatNetServer:
         except NatNetError:
             self.stats.bad_requests += 1
             return
+        except Exception:  # a bug in a reader: never let it stop the command thread
+            self._error("reading", data, address)
+            return
         name = (
             type(request).__name__ if not isinstance(request, msg.Empty) else f"Empty({request.message_id})"
         )
         self.stats.by_message[name] = self.stats.by_message.get(name, 0) + 1
-        reply = self._reply(request, address, now)
+        try:
+            reply = self._reply(request, address, now)
+        except Exception:
+            self._error("answering", data, address)
+            reply = msg.encode_message(msg.Empty(msg.NAT_UNRECOGNIZED_REQUEST))
+        if not isinstance(request, msg.Connect):
+            self._send_reply(reply, address)
+            return
+        with self._lock:  # send_frame waits for the lock: no frame overtakes the server info
+            self._send_reply(reply, address)
+            self._expire(now)
+            if address in self._clients or len(self._clients) < self.max_clients:
+                self._clients[address] = now
+
+    def _send_reply(self, reply: bytes | None, address) -> None:
         if reply is not None:
             try:
                 self._command.sendto(reply, address)
             except (OSError, NatNetError):
                 self.stats.send_errors += 1
 
+    def _error(self, doing: str, data: bytes, address) -> None:
+        self.stats.errors += 1
+        log.exception(
+            "NatNet server: error %s a %d-byte request from %s:%d (first bytes %s); still serving",
+            doing,
+            len(data),
+            *address,
+            bytes(data[:16]).hex(),
+        )
+
     def _reply(self, request, address, now: float) -> bytes | None:
         if isinstance(request, msg.Connect):
             self.stats.connects += 1
-            with self._lock:
-                self._expire(now)
-                if address in self._clients or len(self._clients) < self.max_clients:
-                    self._clients[address] = now
             return msg.encode_message(self.server_info())
+        if isinstance(request, msg.EchoRequest):
+            ticks = int(now * TICKS_PER_SECOND) & 0xFFFF_FFFF_FFFF_FFFF
+            return msg.encode_message(msg.EchoResponse(request.timestamp, ticks))
         with self._lock:
             if address in self._clients:
                 self._clients[address] = now
@@ -282,31 +349,95 @@ class NatNetServer:
                     self._clients.pop(address, None)
                 return None
             if request.message_id == msg.NAT_REQUEST_MODELDEF:
-                return msg.encode_message(self.model_definitions, version)
+                return msg.encode_message(self.model_definitions.as_streamed(version), version)
             if request.message_id == msg.NAT_REQUEST_FRAMEOFDATA:
                 return msg.encode_message(self._last_frame or Frame(0), version)
         if isinstance(request, msg.Request):
-            response = self._command_response(request.text)
+            if request.text == "Disconnect":
+                with self._lock:
+                    self._clients.pop(address, None)
+                return msg.encode_message(msg.Response.of_int(0))
+            response = self.command_response(request.text)
             if response is not None:
                 return msg.encode_message(response)
         self.stats.unrecognized += 1
         return msg.encode_message(msg.Empty(msg.NAT_UNRECOGNIZED_REQUEST))
 
-    def _command_response(self, text: str) -> msg.Response | None:
+    def command_response(self, text: str) -> msg.Response | None:
+        """The answer to a NAT_REQUEST command string (see the module docstring); None: unrecognized."""
         command, _, argument = text.partition(",")
-        if command == "Bitstream" and not argument:
-            return msg.Response(text=f"Bitstream,{self.version[0]}.{self.version[1]}")
         if command == "Bitstream":
-            try:
-                major, minor = (int(p) for p in argument.split("."))
-                version = check_version((major, minor))
-            except (ValueError, NatNetError):
-                return msg.Response.of_int(1)
-            self.set_version(version)
-            return msg.Response.of_int(0)
-        if command == "FrameRate":
+            return self._bitstream(argument)
+        if command == "FrameRate" and not argument:
             return msg.Response.of_float(self.rate)
+        if command == "UnitsToMillimeters" and not argument:
+            return msg.Response.of_float(UNITS_TO_MILLIMETERS)
+        if command == "CurrentMode" and not argument:
+            return msg.Response.of_int(self.mode)
+        if command in ("TimelinePlay", "TimelineStop") and not argument:
+            with self._lock:
+                self.timeline.playing = command == "TimelinePlay"
+            return msg.Response.of_int(0)
+        if command in _PLAYBACK:
+            return msg.Response.of_int(0 if self._playback(command, argument) else 1)
+        if command == "GetProperty":
+            value = self.properties().get(tuple(argument.split(",")))
+            return None if value is None else msg.Response(text=value)
+        if command == "SetProperty":
+            node, _, rest = argument.partition(",")
+            prop, _, value = rest.partition(",")
+            return msg.Response.of_int(0 if self._set_property(node, prop, value) else 1)
         return None
+
+    def _bitstream(self, argument: str) -> msg.Response:
+        if not argument:
+            return msg.Response(text=f"Bitstream,{self.version[0]}.{self.version[1]}", nul=False)
+        try:
+            version = check_version(tuple(int(p) for p in argument.split(".")))
+        except (ValueError, NatNetError):
+            return msg.Response.of_int(1)
+        if version not in CHECKED_VERSIONS:  # a version the twin does not speak
+            return msg.Response.of_int(1)
+        self.set_version(version)
+        return msg.Response.of_int(0)
+
+    def _playback(self, command: str, argument: str) -> bool:
+        try:
+            value = int(argument)
+        except ValueError:
+            return False
+        if value < 0 or (command == "SetPlaybackLooping" and value not in (0, 1)):
+            return False
+        with self._lock:
+            if command == "SetPlaybackLooping":
+                self.timeline.looping = bool(value)
+            else:
+                setattr(self.timeline, _PLAYBACK[command], value)
+        return True
+
+    def properties(self) -> dict[tuple[str, str], str]:
+        """What ``GetProperty,node,name`` answers: the frame rate (node ``""``, ``FrameRate``; read-only),
+        and what ``SetProperty`` stored (at most :data:`MAX_PROPERTIES`, for nodes the model definitions
+        name). The twin's own names: Motive's property names are not documented in the SDK."""
+        with self._lock:
+            return {("", "FrameRate"): f"{self.rate:g}", **self._properties}
+
+    def _set_property(self, node: str, prop: str, value: str) -> bool:
+        names = {n for kind in self.model_definitions.names().values() for n in kind}
+        if not prop or node not in names:
+            return False
+        with self._lock:
+            if (node, prop) not in self._properties and len(self._properties) >= MAX_PROPERTIES:
+                return False
+            self._properties[(node, prop)] = value
+        return True
+
+    def timeline_state(self) -> Timeline:
+        """A copy of the :class:`Timeline`, with its pending seek taken (for the Player)."""
+        with self._lock:
+            state = Timeline(**vars(self.timeline))
+            self.timeline.seek = None
+        return state
 
     def set_version(self, version) -> None:
         """Stream in another NatNet version from now on (as after a ``Bitstream,M.m`` command)."""
@@ -336,12 +467,24 @@ class NatNetServer:
         self.close()
 
 
+_PLAYBACK = {
+    "SetPlaybackStartFrame": "start_frame",
+    "SetPlaybackStopFrame": "stop_frame",
+    "SetPlaybackCurrentFrame": "seek",
+    "SetPlaybackLooping": "looping",
+}
+
+
 class Player:
     """Send ``frame_at(k)`` for k = 0, 1, ... through a server at ``rate`` Hz from a thread.
 
     ``frame_at`` returns the frame or None (a datagram lost on the way: nothing is sent); ``count`` frames,
-    then stop, or with ``loop`` start again at 0 (``frame_at`` sees the running k). :meth:`wait` waits
-    for the end, :meth:`stop` ends it.
+    then stop, or with ``loop`` go on (``frame_at`` sees the running k). The server's :class:`Timeline`
+    steers it as Motive's timeline steers a take: ``TimelineStop`` pauses it, ``TimelinePlay`` resumes,
+    ``SetPlaybackCurrentFrame`` jumps to that k, and once a stop frame or ``SetPlaybackLooping`` is set the
+    run ends at ``min(count, stop frame + 1)``: it starts again at the start frame, and without looping
+    pauses there (as after ``TimelineStop``) until ``TimelinePlay``. :meth:`wait` waits for
+    the end, :meth:`stop` ends it.
     """
 
     def __init__(
@@ -360,7 +503,27 @@ class Player:
         period = 1.0 / self.server.rate
         start = time.perf_counter()
         k = 0
-        while not self._stop.is_set() and (self.loop or k < self.count):
+        while not self._stop.is_set():
+            timeline = self.server.timeline_state()
+            if timeline.seek is not None or not timeline.playing:
+                if timeline.seek is not None:
+                    k = timeline.seek if self.loop else min(timeline.seek, self.count - 1)
+                if not timeline.playing:
+                    if self._stop.wait(period):
+                        break
+                    start = time.perf_counter() - k * period  # resume from here, no burst
+                    continue
+                start = time.perf_counter() - k * period
+            steered = timeline.stop_frame is not None or timeline.looping is not None
+            end = self.count if timeline.stop_frame is None else min(self.count, timeline.stop_frame + 1)
+            if (steered or not self.loop) and k >= end:
+                if not steered:
+                    break  # count frames sent: done
+                k = min(timeline.start_frame, end - 1)
+                start = time.perf_counter() - k * period
+                if not (self.loop if timeline.looping is None else timeline.looping):
+                    self.server.command_response("TimelineStop")  # the take ends: rewound and paused
+                    continue
             delay = start + k * period - time.perf_counter()
             if delay > 0 and self._stop.wait(delay):
                 break

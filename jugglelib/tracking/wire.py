@@ -7,12 +7,15 @@ server announces in its NAT_SERVERINFO reply. The SDK's own decoders ([natnet-sd
 
 * ``major >= 3``: the layouts this package reads (2.x streams differ in many places and are refused);
 * ``major == 4 and minor > 0 or major > 4``: the NatNet 4.1 layout (byte sizes after each frame section,
-  assets, the precision timestamp, a byte size per data description). Every later version is read with it.
+  assets, the precision timestamp, a byte size per data description);
+* ``major == 4 and minor >= 2 or major > 4``: rigid body descriptions carry a rotation offset (4 f32) after
+  the position offset ([natnet-sdk, ``NatNetTypes.h`` ``sRigidBodyDescription`` ``offsetqx..offsetqw``;
+  SDK 4.2 ``PacketClient.cpp`` ``UnpackRigidBodyDescription``]). Frames are laid out as in 4.1.
 
-Supported range: NatNet 3.0 and newer. Checked here against independent encoders and OptiTrack's Python
-client: 3.0, 3.1, 4.0, 4.1 (:data:`CHECKED_VERSIONS`). A stream newer than 4.1 is read with the 4.1 layout,
-as the SDK does, and :func:`check_version` warns once per version (:class:`NatNetVersionWarning`) that its
-layout was not checked.
+Supported range: NatNet 3.0 and newer. Checked here against independent encoders and OptiTrack's own
+clients: 3.0, 3.1, 4.0, 4.1, 4.2 (:data:`CHECKED_VERSIONS`). A stream newer than 4.2 is read with the 4.2
+layout, as the SDK reads it, and :func:`check_version` warns once per version
+(:class:`NatNetVersionWarning`) that its layout was not checked.
 
 :class:`Reader` never reads past the datagram (or past a declared sub-region such as a 4.1 section), checks
 every count against :data:`MAX_ITEMS` and against the bytes left before anything is allocated from it, and
@@ -46,7 +49,7 @@ __all__ = [
 ]
 
 OLDEST_SUPPORTED = (3, 0)
-CHECKED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1))
+CHECKED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2))
 NEWEST_CHECKED = CHECKED_VERSIONS[-1]
 HEADER_BYTES = 4
 MAX_PACKET_BYTES = HEADER_BYTES + 0xFFFF  # the header's u16 payload size; UDP itself caps at 65507
@@ -76,7 +79,7 @@ class NatNetError(InputError):
 
 
 class NatNetVersionWarning(UserWarning):
-    """A stream newer than the newest NatNet version checked here (read with the 4.1 layout)."""
+    """A stream newer than the newest NatNet version checked here (read with the newest checked layout)."""
 
 
 class Layout(NamedTuple):
@@ -85,6 +88,7 @@ class Layout(NamedTuple):
     version: tuple[int, int]
     v41: bool  # 4.1 or newer: section sizes, assets, precision timestamp, description sizes
     marker_names: bool  # 4.0 or newer: rigid body descriptions name their markers
+    rotation_offsets: bool  # 4.2 or newer: rigid body descriptions carry a rotation offset
 
 
 _WARNED: set[tuple[int, int]] = set()
@@ -117,7 +121,8 @@ def check_version(version) -> tuple[int, int]:
         _WARNED.add((major, minor))
         warnings.warn(
             f"NatNet {major}.{minor} is newer than the newest version checked here "
-            f"({NEWEST_CHECKED[0]}.{NEWEST_CHECKED[1]}): it is read with the 4.1 layout, as the NatNet SDK does",
+            f"({NEWEST_CHECKED[0]}.{NEWEST_CHECKED[1]}): it is read with the "
+            f"{NEWEST_CHECKED[0]}.{NEWEST_CHECKED[1]} layout, as the NatNet SDK does",
             NatNetVersionWarning,
             stacklevel=4,
         )
@@ -134,7 +139,12 @@ def layout(version) -> Layout:
         if known is not None:
             return known
     major, minor = check_version(version)
-    result = Layout((major, minor), major == 4 and minor > 0 or major > 4, major >= 4)
+    result = Layout(
+        (major, minor),
+        major == 4 and minor > 0 or major > 4,
+        major >= 4,
+        major == 4 and minor >= 2 or major > 4,
+    )
     if (major, minor) <= NEWEST_CHECKED and type(version) is tuple:  # newer ones warn: not cached
         _LAYOUTS[version] = result
     return result
