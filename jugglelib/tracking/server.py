@@ -16,8 +16,10 @@ address each request came from:
   :meth:`~jugglelib.tracking.modeldef.ModelDefinitions.as_streamed`); NAT_REQUEST_FRAMEOFDATA with the
   latest frame; whatever payload the client put on these or on NAT_KEEPALIVE is ignored (``libNatNet``
   sends some);
-* NAT_ECHOREQUEST with NAT_ECHORESPONSE: the client's timestamp echoed and the server's clock
-  (:data:`TICKS_PER_SECOND`) when the request arrived, for the client's clock sync;
+* NAT_ECHOREQUEST with NAT_ECHORESPONSE: the client's timestamp echoed and the server's clock when the
+  request arrived, in the clock of the frames' camera and transmit stamps (:data:`TICKS_PER_SECOND`; the
+  last frame's transmit stamp is taken as the time it was sent), so that a client's clock sync
+  (``libNatNet`` sends one about four times a second) gives its latencies in the frames' clock;
 * NAT_REQUEST strings (:meth:`NatNetServer.command_response`, Motive's commands where the twin has the
   state): ``Bitstream`` (answered ``Bitstream,M.m`` without a NUL), ``Bitstream,M.m[.r[.b]]`` (switch the
   stream version: frames, model definitions and NAT_SERVERINFO follow it; answered 0, or 1 for a version
@@ -65,6 +67,10 @@ TICKS_PER_SECOND = 10_000_000  # the twin's stand-in for the host high-resolutio
 MODE_LIVE, MODE_RECORDING, MODE_EDIT = 0, 1, 2  # "CurrentMode" answers [natnet-docs, Remote Requests]
 UNITS_TO_MILLIMETERS = 1000.0  # the twin's positions are in metres
 MAX_PROPERTIES = 256  # SetProperty entries held (this project's choice: bounded memory)
+
+
+def _ticks(seconds: float) -> int:
+    return int(seconds * TICKS_PER_SECOND)
 
 
 class ServerError(validate.InputError):
@@ -169,6 +175,7 @@ class NatNetServer:
         self._clients: dict[tuple[str, int], float] = {}  # address -> last heard (monotonic s)
         self._window: dict[tuple[str, int], tuple[int, int]] = {}  # address -> (second, requests)
         self._last_frame: Frame | None = None
+        self._clock_offset = 0  # frames' clock minus the monotonic clock, in ticks (send_frame)
         self._sockets: list[socket.socket] = []
         try:
             self._command = self._udp((self.interface, command_port))
@@ -232,6 +239,8 @@ class NatNetServer:
         """Send one frame to the subscribers (encoded in the current stream version); returns to how many."""
         with self._lock:
             self._last_frame = frame
+            if frame.transmit:  # the frames' clock, for echo answers: their transmit stamp is "now"
+                self._clock_offset = frame.transmit - _ticks(time.monotonic())
             version = self.version
             if self.multicast_group is not None:
                 targets = [(self.multicast_group, self._group_port)]
@@ -335,7 +344,7 @@ class NatNetServer:
             self.stats.connects += 1
             return msg.encode_message(self.server_info())
         if isinstance(request, msg.EchoRequest):
-            ticks = int(now * TICKS_PER_SECOND) & 0xFFFF_FFFF_FFFF_FFFF
+            ticks = (_ticks(now) + self._clock_offset) & 0xFFFF_FFFF_FFFF_FFFF
             return msg.encode_message(msg.EchoResponse(request.timestamp, ticks))
         with self._lock:
             if address in self._clients:
@@ -382,7 +391,10 @@ class NatNetServer:
             return msg.Response.of_int(0 if self._playback(command, argument) else 1)
         if command == "GetProperty":
             value = self.properties().get(tuple(argument.split(",")))
-            return None if value is None else msg.Response(text=value)
+            if value is None:
+                return None
+            # with its NUL, unless that makes the 4 bytes of a number (then without: 3 bytes)
+            return msg.Response(text=value, nul=len(value.encode("utf-8", "surrogateescape")) != 3)
         if command == "SetProperty":
             node, _, rest = argument.partition(",")
             prop, _, value = rest.partition(",")
@@ -393,10 +405,11 @@ class NatNetServer:
         if not argument:
             return msg.Response(text=f"Bitstream,{self.version[0]}.{self.version[1]}", nul=False)
         try:
-            version = check_version(tuple(int(p) for p in argument.split(".")))
+            parts = tuple(int(p) for p in argument.split("."))
+            if tuple(parts[:2]) not in CHECKED_VERSIONS:  # a version the twin does not speak
+                return msg.Response.of_int(1)
+            version = check_version(parts)
         except (ValueError, NatNetError):
-            return msg.Response.of_int(1)
-        if version not in CHECKED_VERSIONS:  # a version the twin does not speak
             return msg.Response.of_int(1)
         self.set_version(version)
         return msg.Response.of_int(0)
