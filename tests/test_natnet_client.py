@@ -64,7 +64,9 @@ def expected(twin, frames):
     from jugglelib.tracking.natnet import parse_frame
 
     return [
-        parse_frame(encode_frame(twin.frame_at(f.frame_number - twin.first_frame)), twin.version)
+        parse_frame(
+            encode_frame(twin.frame_at(f.frame_number - twin.first_frame), twin.version), twin.version
+        )
         for f in frames
     ]
 
@@ -308,28 +310,41 @@ def test_unicast_clients_that_stop_keeping_alive_are_dropped():
 # ------------------------------------------------------------------------------- OptiTrack's client
 
 
-def test_official_client_reads_the_twin_in_unicast():
+@pytest.mark.parametrize("version", [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)])
+def test_official_client_reads_the_twin_in_unicast(version):
     """OptiTrack's Python client, unmodified, connects to the twin in unicast, keeps it alive and reads its
-    frames and model definitions: frame numbers, markers, rigid bodies and names as the twin sent them."""
-    twin = make_twin(dropouts=Dropouts(packet_loss=0.05, spurious=0.3), seed=3)
+    frames and model definitions: frame numbers, markers, rigid bodies and names as the twin sent them.
+    Every version, except where natnetsdk 4.1.1 itself cannot: NatNet 4.0 frames (it reads the 4.1
+    precision timestamp for any 4.x: test_official_client_cannot_read_4_0_frames) and 4.2 descriptions
+    (it predates 4.2's rotation offset, and its command thread dies on them)."""
+    twin = make_twin(dropouts=Dropouts(packet_loss=0.05, spurious=0.3), seed=3, version=version)
     with serve(twin) as server:
         peer = OfficialPeer(server.command_port)
         peer.start()
         try:
             assert peer.poll(lambda: server.clients and peer.client.connected())
             assert peer.client.get_application_name() == "jugglelib natnet-twin"
-            assert peer.client.get_nat_net_version_server() == [4, 1, 0, 0]
-            peer.request_model_definitions()
+            assert peer.client.get_nat_net_version_server() == [*version, 0, 0]
+            if version == (4, 2):
+                peer.definitions.append(None)  # not asked: see the docstring
+            else:
+                peer.request_model_definitions()
             assert peer.wait(lambda: peer.definitions)
+            if version == (4, 0):
+                assert peer.definitions[0].rigid_body_list[0].sz_name.decode() == "ball1"
+                return
             player = Player(server, twin.frame_at, len(twin))
             assert peer.wait(lambda: len(peer.frames) >= int(twin.sent.sum()), 20.0)
             player.wait()
         finally:
             peer.stop()
     (dd,) = peer.definitions
-    assert [r.sz_name.decode() for r in dd.rigid_body_list] == ["ball1", "ball2"]
-    assert [(r.id_num, r.parent_id) for r in dd.rigid_body_list] == [(1, -1), (2, -1)]
-    assert [m.marker_set_name.decode() for m in dd.marker_set_list] == ["all"]
+    if dd is not None:
+        assert [r.sz_name.decode() for r in dd.rigid_body_list] == ["ball1", "ball2"]
+        assert [(r.id_num, r.parent_id) for r in dd.rigid_body_list] == [(1, -1), (2, -1)]
+        assert [m.marker_set_name.decode() for m in dd.marker_set_list] == ["all"]
+        names = [[m.marker_name for m in r.rb_marker_list] for r in dd.rigid_body_list]
+        assert names == ([["ball1_marker"], ["ball2_marker"]] if version >= (4, 0) else [[""], [""]])
     sent = [k for k in range(len(twin)) if twin.sent[k]]
     assert [f.prefix_data.frame_number for f in peer.frames] == [twin.first_frame + k for k in sent]
     for data, k in zip(peer.frames, sent, strict=True):
