@@ -380,3 +380,21 @@ def test_fuzz_the_live_command_thread(data, kind):
         if reply == struct.pack("<HHf", msg.NAT_RESPONSE, 4, RATE):
             break
     assert peer.server.stats.errors == 0
+
+
+def test_frames_flag_edit_mode_and_a_bitstream_change():
+    """sFrameOfMocapData.params [natnet-sdk, NatNetTypes.h]: b2 Live/Edit mode (1 = edit), b3 bitstream
+    version changed. PacketClient skips every frame after its own Bitstream request until one says so."""
+    from jugglelib.tracking.natnet import parse_frame
+
+    with NatNetServer(command_port=0, data_port=0, rate=RATE, mode=MODE_EDIT) as server:
+        peer = Peer(server)
+        try:
+            peer.reply(LIBNATNET_CONNECT)
+            server.send_frame(Frame(1))
+            assert parse_frame(peer.sock.recv(70_000), server.version).params == 0x04
+            assert peer.ask("Bitstream,3.1.0").code == 0
+            server.send_frame(Frame(2, params=0x01))
+            assert parse_frame(peer.sock.recv(70_000), (3, 1)).params == 0x01 | 0x04 | 0x08
+        finally:
+            peer.close()

@@ -30,7 +30,8 @@ Wire layout (what :func:`parse_frame` reads and :func:`encode_frame` writes)::
                     f32 size [m]  u16 params  f32 residual [m]
                     params: 0x01 occluded, 0x02 point-cloud solved, 0x04 model solved,
                             0x08 has model, 0x10 unlabeled, 0x20 active marker
-    frame params: 0x01 Motive is recording, 0x02 tracked model list changed
+    frame params: 0x01 Motive is recording, 0x02 tracked model list changed, 0x04 edit mode (0: live),
+                  0x08 bitstream version changed [natnet-sdk, NatNetTypes.h sFrameOfMocapData.params]
 
 Version table (the layouts of 3.0 = 3.1 = 4.0 agree except as noted; "4.1" stands for every version with
 ``major == 4 and minor > 0 or major > 4``, which the SDK reads with the 4.1 layout: see

@@ -33,7 +33,9 @@ address each request came from:
   NAT_DISCONNECT; answered 0). Anything else, and any message a server does not take, gets
   NAT_UNRECOGNIZED_REQUEST, as Motive answers an unknown command.
 
-Frames (:meth:`NatNetServer.send_frame`) go from the data socket to every live unicast client, or in
+Frames carry the frame-params bits of the server's state: 0x04 in edit mode, and 0x08 "bitstream version
+changed" for :data:`BITSTREAM_CHANGED_SECONDS` of frames after a version switch. Frames
+(:meth:`NatNetServer.send_frame`) go from the data socket to every live unicast client, or in
 multicast to ``multicast_group:data_port`` on ``interface`` (TTL 1, looped back to this host). Malformed
 requests are counted and otherwise ignored, and each address is held to ``max_requests_per_second``
 (a flood of requests costs the server nothing but the reading). An exception while answering a request
@@ -43,6 +45,7 @@ answered with NAT_UNRECOGNIZED_REQUEST where it was read, and the thread goes on
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import logging
 import select
@@ -67,6 +70,10 @@ TICKS_PER_SECOND = 10_000_000  # the twin's stand-in for the host high-resolutio
 MODE_LIVE, MODE_RECORDING, MODE_EDIT = 0, 1, 2  # "CurrentMode" answers [natnet-docs, Remote Requests]
 UNITS_TO_MILLIMETERS = 1000.0  # the twin's positions are in metres
 MAX_PROPERTIES = 256  # SetProperty entries held (this project's choice: bounded memory)
+FRAME_EDIT_MODE = 0x04  # frame params bits [natnet-sdk, NatNetTypes.h sFrameOfMocapData.params]
+FRAME_BITSTREAM_CHANGED = 0x08
+BITSTREAM_CHANGED_SECONDS = 1.0  # frames flagged after a version switch (this project's choice: Motive's
+# count is not documented; PacketClient skips every frame after its Bitstream request until one is flagged)
 
 
 def _ticks(seconds: float) -> int:
@@ -176,6 +183,7 @@ class NatNetServer:
         self._window: dict[tuple[str, int], tuple[int, int]] = {}  # address -> (second, requests)
         self._last_frame: Frame | None = None
         self._clock_offset = 0  # frames' clock minus the monotonic clock, in ticks (send_frame)
+        self._flag_frames = 0  # frames still to flag FRAME_BITSTREAM_CHANGED
         self._sockets: list[socket.socket] = []
         try:
             self._command = self._udp((self.interface, command_port))
@@ -237,7 +245,13 @@ class NatNetServer:
 
     def send_frame(self, frame: Frame) -> int:
         """Send one frame to the subscribers (encoded in the current stream version); returns to how many."""
+        flags = (FRAME_EDIT_MODE if self.mode == MODE_EDIT else 0) | (
+            FRAME_BITSTREAM_CHANGED if self._flag_frames > 0 else 0
+        )
+        if flags & ~frame.params:
+            frame = dataclasses.replace(frame, params=frame.params | flags)
         with self._lock:
+            self._flag_frames -= self._flag_frames > 0
             self._last_frame = frame
             if frame.transmit:  # the frames' clock, for echo answers: their transmit stamp is "now"
                 self._clock_offset = frame.transmit - _ticks(time.monotonic())
@@ -456,6 +470,8 @@ class NatNetServer:
         """Stream in another NatNet version from now on (as after a ``Bitstream,M.m`` command)."""
         version = check_version(version)
         with self._lock:
+            if version != self.version:  # frames say so, as Motive's do [natnet-sdk, sFrameOfMocapData]
+                self._flag_frames = max(1, round(BITSTREAM_CHANGED_SECONDS * self.rate))
             self.version = version
 
     # ---- lifetime -----------------------------------------------------------------------------------
