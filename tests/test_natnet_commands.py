@@ -174,11 +174,21 @@ def test_the_bitstream_answer_has_no_nul(served):
 
 
 def test_motives_commands(served):
+    """Motive's documented commands [natnet-docs, Remote Requests/Commands]: UnitsToMillimeters and
+    FrameRate a float, CurrentMode an int (0 live, 1 edit), LiveMode/EditMode, the timeline, looping
+    enabled by "SetPlaybackLooping" and disabled by "SetPlaybackLooping, 0", properties by node name or
+    by a rigid body's streaming id, "Master Rate" the frame rate."""
     server, peer = served
     assert peer.ask("UnitsToMillimeters").value == 1000.0
+    assert peer.ask("FrameRate").value == RATE
     assert peer.ask("CurrentMode").code == 0  # live
-    assert peer.ask("GetProperty,,FrameRate").text == f"{RATE:g}"
-    assert peer.ask("SetProperty,,FrameRate,100").code == 1  # read-only
+    assert peer.ask("EditMode").code == 0 and peer.ask("CurrentMode").code == 1
+    assert peer.ask("LiveMode").code == 0 and peer.ask("CurrentMode").code == 0
+    assert peer.ask("GetProperty,,Master Rate").text == f"{RATE:g}"
+    assert peer.ask("SetProperty,,Master Rate,100").code == 1  # read-only here
+    assert peer.ask("GetProperty,1,Name").text == "ball1"
+    assert peer.ask("SetPlaybackLooping").code == 0 and server.timeline.looping is True
+    assert peer.ask("SetPlaybackLooping, 0").code == 0 and server.timeline.looping is False
     assert peer.ask("SetProperty,ball1,Smoothing,0.5").code == 0  # SampleClient's example, for a body
     assert peer.ask("GetProperty,ball1,Smoothing").text == "0.5"
     assert peer.ask("SetProperty,nobody,Smoothing,0.5").code == 1

@@ -24,12 +24,12 @@ address each request came from:
   state): ``Bitstream`` (answered ``Bitstream,M.m`` without a NUL), ``Bitstream,M.m[.r[.b]]`` (switch the
   stream version: frames, model definitions and NAT_SERVERINFO follow it; answered 0, or 1 for a version
   not in :data:`~jugglelib.tracking.wire.CHECKED_VERSIONS`), ``FrameRate`` (f32 Hz),
-  ``UnitsToMillimeters`` (f32 1000: the twin's units are metres), ``CurrentMode`` (i32, :data:`MODE_LIVE`,
-  :data:`MODE_RECORDING` or :data:`MODE_EDIT`), ``TimelinePlay``, ``TimelineStop``,
+  ``UnitsToMillimeters`` (f32 1000: the twin's units are metres), ``CurrentMode`` (i32, :data:`MODE_LIVE`
+  or :data:`MODE_EDIT`), ``LiveMode`` and ``EditMode`` (switch it; 0), ``TimelinePlay``, ``TimelineStop``,
   ``SetPlaybackStartFrame,N``, ``SetPlaybackStopFrame,N``, ``SetPlaybackCurrentFrame,N``,
-  ``SetPlaybackLooping,0|1`` (the :class:`Timeline` a :class:`Player` follows; answered 0, or 1 for a bad
-  argument), ``GetProperty,node,name`` (a string) and ``SetProperty,node,name,value`` (0, or 1 for a
-  property the twin does not hold or cannot set; :meth:`NatNetServer.properties`), ``Disconnect`` (as
+  ``SetPlaybackLooping[,0|1]`` (no argument: on; the :class:`Timeline` a :class:`Player` follows; answered
+  0, or 1 for a bad argument), ``GetProperty,node,name`` (a string) and ``SetProperty,node,name,value`` (0,
+  or 1 for a property the twin does not hold or cannot set; :meth:`NatNetServer.properties`), ``Disconnect`` (as
   NAT_DISCONNECT; answered 0). Anything else, and any message a server does not take, gets
   NAT_UNRECOGNIZED_REQUEST, as Motive answers an unknown command.
 
@@ -67,7 +67,7 @@ DEFAULT_COMMAND_PORT = 1510  # Motive's defaults [natnet-docs, NatNet 4.1]
 DEFAULT_DATA_PORT = 1511
 DEFAULT_MULTICAST_GROUP = "239.255.42.99"
 TICKS_PER_SECOND = 10_000_000  # the twin's stand-in for the host high-resolution clock
-MODE_LIVE, MODE_RECORDING, MODE_EDIT = 0, 1, 2  # "CurrentMode" answers [natnet-docs, Remote Requests]
+MODE_LIVE, MODE_EDIT = 0, 1  # "CurrentMode" answers [natnet-docs, Remote Requests/Commands]
 UNITS_TO_MILLIMETERS = 1000.0  # the twin's positions are in metres
 MAX_PROPERTIES = 256  # SetProperty entries held (this project's choice: bounded memory)
 FRAME_EDIT_MODE = 0x04  # frame params bits [natnet-sdk, NatNetTypes.h sFrameOfMocapData.params]
@@ -397,6 +397,10 @@ class NatNetServer:
             return msg.Response.of_float(UNITS_TO_MILLIMETERS)
         if command == "CurrentMode" and not argument:
             return msg.Response.of_int(self.mode)
+        if command in ("LiveMode", "EditMode") and not argument:
+            with self._lock:
+                self.mode = MODE_LIVE if command == "LiveMode" else MODE_EDIT
+            return msg.Response.of_int(0)
         if command in ("TimelinePlay", "TimelineStop") and not argument:
             with self._lock:
                 self.timeline.playing = command == "TimelinePlay"
@@ -429,6 +433,8 @@ class NatNetServer:
         return msg.Response.of_int(0)
 
     def _playback(self, command: str, argument: str) -> bool:
+        if command == "SetPlaybackLooping" and not argument:
+            argument = "1"  # "SetPlaybackLooping" enables, "SetPlaybackLooping, 0" disables [natnet-docs]
         try:
             value = int(argument)
         except ValueError:
@@ -443,11 +449,13 @@ class NatNetServer:
         return True
 
     def properties(self) -> dict[tuple[str, str], str]:
-        """What ``GetProperty,node,name`` answers: the frame rate (node ``""``, ``FrameRate``; read-only),
-        and what ``SetProperty`` stored (at most :data:`MAX_PROPERTIES`, for nodes the model definitions
-        name). The twin's own names: Motive's property names are not documented in the SDK."""
+        """What ``GetProperty,node,name`` answers: the frame rate (node ``""``, ``Master Rate``, Motive's name
+        for it; read-only here), each rigid body's ``Name`` by its streaming id (``GetProperty,3,Name``, as
+        Motive takes a streaming id for the node [natnet-docs, Remote Requests/Commands]), and what
+        ``SetProperty`` stored (at most :data:`MAX_PROPERTIES`, for nodes the model definitions name)."""
         with self._lock:
-            return {("", "FrameRate"): f"{self.rate:g}", **self._properties}
+            names = {(str(b.id), "Name"): b.name for b in self.model_definitions.rigid_bodies}
+            return {("", "Master Rate"): f"{self.rate:g}", **names, **self._properties}
 
     def _set_property(self, node: str, prop: str, value: str) -> bool:
         names = {n for kind in self.model_definitions.names().values() for n in kind}
