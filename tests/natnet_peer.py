@@ -7,6 +7,9 @@ Known quirks of that client, worked around here and not in jugglelib: it reads t
 timestamp for any major version >= 4 (so it cannot read NatNet 4.0 frames), its ``shutdown`` closes
 sockets under threads blocked in ``recvfrom`` (which Linux does not wake), and in multicast it binds its
 data socket to the interface address, to which Linux delivers no multicast unless that address is 0.0.0.0.
+Not worked around (the twin answers as Motive must): a ``Bitstream,M.m`` answer ending in a NUL kills its
+command thread (``int("1\0")``), and it reads frames in the version it connected with, not the one a
+``Bitstream`` answer reports.
 """
 
 from __future__ import annotations

@@ -428,3 +428,38 @@ def test_official_client_cannot_read_4_0_frames():
     packet = encode_frame(Frame(3, timestamp=1.0, params=1), (4, 0))
     with pytest.raises(struct.error):
         natnetsdk.NatNetClient()._NatNetClient__unpack_mocap_data(packet[4:], len(packet) - 4, 4, 0)
+
+
+def test_official_client_reads_the_bitstream_answer_and_keeps_reading():
+    """natnetsdk splits the answer to "Bitstream" on "," and "." and int()s the parts (its
+    ``__unpack_bitstream_info``): the twin's answer, without a NUL, sets its stream version, and its
+    command thread (which also reads the unicast frames) goes on. With a NUL, int("1\\0") would kill it."""
+    twin = make_twin()
+    with serve(twin) as server:
+        peer = OfficialPeer(server.command_port)
+        peer.start()
+        try:
+            assert peer.poll(lambda: server.clients and peer.client.connected())
+            server.set_version((3, 1))  # as after another client's Bitstream,3.1
+            peer.client.send_command("Bitstream")
+            assert peer.poll(lambda: peer.client.get_nat_net_version_server()[:2] == [3, 1])
+            assert peer.client.command_thread.is_alive()
+            server.set_version((4, 1))  # what it reads frames in: the version it connected with
+            player = Player(server, twin.frame_at, 20)
+            assert peer.wait(lambda: len(peer.frames) >= 5)
+            player.wait()
+        finally:
+            peer.stop()
+
+
+def test_the_client_follows_a_bitstream_answer_without_nul():
+    """jugglelib's client reads Motive's Bitstream answer with or without its NUL (the twin sends none)."""
+    twin = make_twin(version=(4, 2))
+    with serve(twin, version=(4, 1)) as server, NatNetClient(command_port=server.command_port) as client:
+        server.set_version((4, 2))  # NAT_SERVERINFO says so too; the answer must agree
+        assert client.connect().natnet_version[:2] == (4, 2) and client.version == (4, 2)
+        assert client.command("Bitstream") == msg.Response(text="Bitstream,4.2")
+        assert client.command("Bitstream").nul is False
+        server.set_version((4, 0))
+        client._follow_bitstream(2.0)
+        assert client.version == (4, 0)
