@@ -2,7 +2,7 @@
 and the NatNet twin. The protocol as implemented, and the Motive settings a session needs: ``docs/natnet.md``.
 
 ==========================================  ===========================================================
-:mod:`jugglelib.tracking.wire`              header, version rule (3.0+; 4.1 layout for newer), reader
+:mod:`jugglelib.tracking.wire`              header, version rule (3.0+; 4.1 frames, 4.2 descriptions), reader
 :mod:`jugglelib.tracking.natnet`            frames of data: parser and encoder
 :mod:`jugglelib.tracking.modeldef`          data descriptions (model definitions): parser and encoder
 :mod:`jugglelib.tracking.messages`          the command channel's messages

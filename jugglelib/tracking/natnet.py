@@ -34,9 +34,9 @@ Wire layout (what :func:`parse_frame` reads and :func:`encode_frame` writes)::
                   0x08 bitstream version changed [natnet-sdk, NatNetTypes.h sFrameOfMocapData.params]
 
 Version table (the layouts of 3.0 = 3.1 = 4.0 agree except as noted; "4.1" stands for every version with
-``major == 4 and minor > 0 or major > 4``, which the SDK reads with the 4.1 layout: see
-:mod:`jugglelib.tracking.wire` for the rule, the supported range and the warning for versions newer than
-4.1):
+``major == 4 and minor > 0 or major > 4``, whose frames the SDK reads with the 4.1 layout (4.2 changed
+the data descriptions only): see :mod:`jugglelib.tracking.wire` for the rule, the supported range and the
+warning for versions newer than 4.2):
 
 ==========================================  ====  ====  ====  ====
 field                                        3.0   3.1   4.0   4.1
