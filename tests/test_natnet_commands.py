@@ -289,10 +289,10 @@ def test_the_player_follows_the_timeline():
         player = Player(server, frame_at, 1_000_000)
         wait_for(lambda: len(seen) >= 3)
         server.command_response("TimelineStop")
-        server.command_response("SetPlaybackCurrentFrame,500")
+        server.command_response("SetPlaybackCurrentFrame,100000")  # far beyond where it could be
         server.command_response("TimelinePlay")
-        wait_for(lambda: 500 in seen)
-        assert seen[seen.index(500) - 1] < 500
+        wait_for(lambda: 100_000 in seen)
+        assert seen[seen.index(100_000) - 1] < 100_000  # a jump, not a run up to it
         server.command_response("SetPlaybackStartFrame,7")
         server.command_response("SetPlaybackLooping,0")
         server.command_response(f"SetPlaybackStopFrame,{max(seen) + 5}")
