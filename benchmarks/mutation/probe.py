@@ -2,7 +2,8 @@
 server (the unpaced twin, stopping at the first failed rule, CURVE on, lease_ttl 1 s), in this process. Exit 0 when every rule passes (the mutant survived), 1 when one fails (killed).
 
 cosmic-ray runs it once per mutant (``benchmarks/mutation/cosmic-ray.toml``); by hand:
-``python benchmarks/mutation/probe.py`` prints the table (about 30 s).
+``python benchmarks/mutation/probe.py`` prints the table (about 30 s). ``--paced``: the twin at 1x with a
+2 s lease instead, so that the rules that need real time run too (about 2 minutes; ``rerun.py`` uses it).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from jugglelib.robot.sim_backend import SimBackend
 
 
 def main() -> int:
+    paced = "--paced" in sys.argv[1:]  # the twin at 1x: the rules that need real time (about 2 min)
     logging.getLogger("jugglelib").setLevel(logging.ERROR)  # the server's stop log: one line per stop
     with tempfile.TemporaryDirectory() as folder:
         keys.init(folder)
@@ -29,9 +31,9 @@ def main() -> int:
             bind="tcp://127.0.0.1:0",
             server_secret=Path(folder) / "server.key_secret",
             allowed_keys=Path(folder) / keys.ALLOWED_DIR,
-            lease_ttl=1.0,
+            lease_ttl=2.0 if paced else 1.0,
         )
-        server = RobotServer(SimBackend(speed=math.inf, noise=None), config)
+        server = RobotServer(SimBackend(speed=1.0 if paced else math.inf, noise=None), config)
         server.start()
         stop = threading.Event()
         loop = threading.Thread(target=server.serve, args=(stop,), daemon=True)

@@ -1,5 +1,6 @@
 """Run the survivors of a cosmic-ray session again, against the suite as it is now (after rules were added
-for them), one ``cosmic-ray mutate-and-test`` each; prints each one's outcome.
+for them) and against the twin paced at 1x (the rules that need real time run too), one ``cosmic-ray
+mutate-and-test`` each; prints each one's outcome.
 
     python benchmarks/mutation/rerun.py SESSION.sqlite
 """
@@ -15,7 +16,7 @@ from pathlib import Path
 from cosmic_ray.work_db import WorkDB, use_db
 from cosmic_ray.work_item import TestOutcome
 
-PROBE = f"{sys.executable} benchmarks/mutation/probe.py"
+PROBE = f"{sys.executable} benchmarks/mutation/probe.py --paced"
 
 
 def main() -> None:
