@@ -7,7 +7,8 @@ simulation thread, so a study's numbers do not depend on the executor.
 
 The research settings reach every study: the learning studies take them in their
 :class:`~jugglelib.learning.LearnConfig` (noise model, objective, model variant, learner and options),
-the evaluation and the endurance test take a ``noise`` model (None: none) and a model ``variant``. They
+the evaluation and the endurance test take :class:`~jugglelib.sim.RolloutOptions` (noise model, model
+variant, cap; a learning run's own are ``LearnConfig.rollout_options()``). They
 always report juggling durations (s), the paper's measure, whatever objective the learner maximised.
 """
 
@@ -28,38 +29,44 @@ from jugglelib.io import atomic_write_json
 from jugglelib.learning import LearnConfig, RunFolder, learn
 from jugglelib.policy import JugglingPolicy
 from jugglelib.seeds import ENDURANCE_STREAM, EVALUATION_STREAM, episode_seed
-from jugglelib.sim.noise import NoiseModel
-from jugglelib.sim.rollout import DEFAULT_NOISE
-from jugglelib.sim.variant import NOMINAL, ModelVariant
+from jugglelib.sim.rollout import RolloutOptions
 
 # --------------------------------------------------------------------------------------------------
 # Evaluation of a policy's pattern (its mean)
 # --------------------------------------------------------------------------------------------------
 
 
+#: How an evaluation's rollouts run by default: the documented noise on the nominal model, capped at
+#: 120 s (the paper's evaluation, ``PAPER["evaluation"]``)
+EVALUATION_OPTIONS = RolloutOptions(max_duration=120.0)
+#: How the endurance test's tries run by default: capped at 33 min (the paper's run, ``PAPER["endurance"]``)
+ENDURANCE_OPTIONS = RolloutOptions(max_duration=33 * 60.0)
+
+
 def evaluate_policy(
     policy: JugglingPolicy,
     *,
     rollouts: int = 30,
-    max_duration: float = 120.0,
     seed: int = 0,
-    noise: NoiseModel | None = DEFAULT_NOISE,
-    variant: ModelVariant = NOMINAL,
-    nthread: int | None = None,
+    options: RolloutOptions | None = None,
+    **settings: Any,
 ) -> dict[str, Any]:
-    """Juggling durations (s) and catches of ``rollouts`` rollouts of the policy's own pattern under
-    ``noise`` (None: deterministic) on the model ``variant``."""
+    """Juggling durations (s) and catches of ``rollouts`` rollouts of the policy's own pattern.
+
+    ``options`` (default :data:`EVALUATION_OPTIONS`) with the keyword ``settings`` applied on top: how the
+    rollouts run (noise, model variant, cap, threads; :class:`jugglelib.sim.RolloutOptions`), e.g. a run's
+    ``LearnConfig.rollout_options()`` with another cap.
+    """
     from jugglelib import safety, sim
 
+    options = RolloutOptions.of(EVALUATION_OPTIONS if options is None else options, settings)
+    max_duration = options.max_duration
     safety.check(policy)
     result = sim.rollouts(
         policy,
         rollouts,
         seed=np.random.default_rng(episode_seed(seed, 0, EVALUATION_STREAM)),
-        noise=noise,
-        variant=variant,
-        max_duration=max_duration,
-        nthread=nthread,
+        options=options,
     )
     durations = np.asarray(result.durations, dtype=float)
     return {
@@ -77,7 +84,8 @@ def evaluate_policy(
 def evaluate_policies(
     paths: Sequence[str | os.PathLike], out: str | os.PathLike | None = None, **kwargs
 ) -> dict[str, Any]:
-    """Evaluate each policy file (same seeds for all) and draw the comparison (the paper's Figure 3(b))."""
+    """Evaluate each policy file (same seeds for all; ``kwargs`` those of :func:`evaluate_policy`) and draw
+    the comparison (the paper's Figure 3(b))."""
     results = {}
     for path in paths:
         policy = JugglingPolicy.load(path)
@@ -87,8 +95,9 @@ def evaluate_policies(
         out = Path(out)
         atomic_write_json(out / "evaluation.json", report)
         durations = {name: r["durations"] for name, r in results.items()}
+        cap = next(iter(results.values()))["max_duration"]
         figures.save(
-            figures.evaluation(durations, max_duration=kwargs.get("max_duration", 120.0)),
+            figures.evaluation(durations, max_duration=cap),
             out / "evaluation.png",
         )
     return report
@@ -119,11 +128,9 @@ def run_seed(task: SeedTask) -> dict[str, Any]:
     evaluation = evaluate_policy(
         final,
         rollouts=task.eval_rollouts,
-        max_duration=task.eval_max_duration,
         seed=config.seed,
-        noise=config.noise,
-        variant=config.variant,
-        nthread=1,
+        options=config.rollout_options(),
+        max_duration=task.eval_max_duration,
     )
     return {
         "seed": config.seed,
@@ -224,25 +231,22 @@ def endurance(
     out: str | os.PathLike | None = None,
     *,
     tries: int = 3,
-    max_duration: float = 33 * 60.0,
     seed: int = 0,
-    noise: NoiseModel | None = DEFAULT_NOISE,
-    variant: ModelVariant = NOMINAL,
-    nthread: int | None = None,
+    options: RolloutOptions | None = None,
+    **settings: Any,
 ) -> dict[str, Any]:
-    """The policy mean juggles until its first drop (up to ``max_duration`` s), ``tries`` times, under
-    ``noise`` on the model ``variant``: durations, catches."""
+    """The policy mean juggles until its first drop, ``tries`` times: durations, catches. ``options``
+    (default :data:`ENDURANCE_OPTIONS`, capped at 33 min) and ``settings`` as for :func:`evaluate_policy`."""
     from jugglelib import safety, sim
 
+    options = RolloutOptions.of(ENDURANCE_OPTIONS if options is None else options, settings)
+    max_duration = options.max_duration
     safety.check(policy)
     result = sim.rollouts(
         policy,
         tries,
         seed=np.random.default_rng(episode_seed(seed, 0, ENDURANCE_STREAM)),
-        noise=noise,
-        variant=variant,
-        max_duration=max_duration,
-        nthread=nthread,
+        options=options,
     )
     report = {
         "policy": policy.name,

@@ -187,10 +187,11 @@ class Evaluation:
 
 
 def policies_from_thetas(
-    base: JugglingPolicy, thetas: np.ndarray
+    base: JugglingPolicy, thetas: np.ndarray, variant: ModelVariant = NOMINAL
 ) -> tuple[list[JugglingPolicy | None], list[str]]:
-    """Policies for each row of ``thetas`` (None where the sample is malformed, unsafe or infeasible: its
-    torques or clearance, :mod:`jugglelib.sim.feasibility`) and the reasons."""
+    """Policies for each row of ``thetas`` (None where the sample is malformed, unsafe or infeasible on the
+    model ``variant`` the rollouts run on: its torques or clearance, :mod:`jugglelib.sim.feasibility`) and
+    the reasons."""
     policies: list[JugglingPolicy | None] = []
     reasons: list[str] = []
     for theta in thetas:
@@ -205,7 +206,7 @@ def policies_from_thetas(
             reasons.append("")
     from jugglelib.sim import feasibility  # torque and clearance need the model
 
-    return feasibility.screen(policies, reasons)
+    return feasibility.screen(policies, reasons, variant=variant)
 
 
 def evaluate_thetas(
@@ -224,7 +225,7 @@ def evaluate_thetas(
 
     options = RolloutOptions.of(options, settings)
     thetas = np.asarray(thetas, dtype=float)
-    policies, reasons = policies_from_thetas(base, thetas)
+    policies, reasons = policies_from_thetas(base, thetas, options.variant)
     safe = np.array([p is not None for p in policies])
     durations = np.zeros(len(policies))
     catches = np.zeros(len(policies), dtype=int)

@@ -168,7 +168,8 @@ def evaluate_candidates(
     durations = np.zeros((len(thetas), rollouts))
     catches = np.zeros((len(thetas), rollouts), dtype=np.int64)
     safe = np.zeros(len(thetas), dtype=bool)
-    policies, _ = policies_from_thetas(base, thetas)  # malformed or unsafe candidates are never simulated
+    # malformed, unsafe or (on this variant) infeasible candidates are never simulated
+    policies, _ = policies_from_thetas(base, thetas, options.variant)
     for c, policy in enumerate(policies):
         if policy is None:
             continue

@@ -712,27 +712,34 @@ def rollout_clip(
     fps: float = 30.0,
     after_drop: float = DEFAULT_AFTER_DROP,
     label: str | None = None,
+    options: sim.RolloutOptions | None = None,
 ) -> Clip:
     """Simulate one rollout of ``policy`` (its pattern: the mean) and return its clip.
 
-    ``seed``: the environment noise's seed (:data:`jugglelib.sim.DEFAULT_NOISE`), or None for a noise-free
-    rollout. The rollout is capped at ``duration`` (s) and simulated to the end (one chunk), so a dropped
-    ball is seen falling for ``after_drop`` s. ``label`` defaults to the policy's name.
+    ``options``: the noise model and the model variant of the rollout (:class:`jugglelib.sim.RolloutOptions`;
+    default: the documented noise on the nominal model; a learning run's are its config's); ``seed``: the
+    noise's seed, or None for a noise-free rollout. The rollout is capped at ``duration`` (s) and simulated
+    to the end (one chunk), so a dropped ball is seen falling for ``after_drop`` s. ``label`` defaults to
+    the policy's name.
     """
     if not isinstance(policy, JugglingPolicy):
         raise RenderInputError(f"policy must be a JugglingPolicy, got {type(policy).__name__}")
     if seed is not None:
         seed = integer(seed, "seed", minimum=0, error=RenderInputError)
     duration = _duration(duration)
-    result = sim.rollouts(
-        policy,
-        1,
-        seed=seed,
-        noise=None if seed is None else sim.DEFAULT_NOISE,
+    options = sim.RolloutOptions() if options is None else options
+    if not isinstance(options, sim.RolloutOptions):
+        raise RenderInputError(
+            f"options must be a jugglelib.sim.RolloutOptions, got {type(options).__name__}"
+        )
+    options = dataclasses.replace(
+        options,
+        noise=None if seed is None else options.noise,
         max_duration=duration,
         record=True,
         chunk_duration=duration,
     )
+    result = sim.rollouts(policy, 1, seed=seed, options=options)
     name = policy.name if label is None else label
     return clip_from_result(result, 0, fps=fps, after_drop=after_drop, label=name)
 
@@ -812,11 +819,13 @@ def learning_clips(
     fps: float = 30.0,
 ) -> list[Clip]:
     """One clip per chosen episode of a learning run: a rollout of the episode's mean policy, labelled
-    with the episode and its mean return. Every clip has the same noise (``seed``; None: none);
-    ``duration`` defaults to the run's ``max_duration``."""
+    with the episode and its mean return, run as the episode's rollouts ran (the run's noise model and the
+    episode's model variant, ``LearnConfig.rollout_options``). Every clip has the same noise draw
+    (``seed``; None: none); ``duration`` defaults to the run's ``max_duration``."""
     from jugglelib.learning import RunFolder
 
-    duration = RunFolder(folder).read_config().max_duration if duration is None else duration
+    config = RunFolder(folder).read_config()
+    duration = config.max_duration if duration is None else duration
     return [
         rollout_clip(
             mean.policy,
@@ -824,6 +833,7 @@ def learning_clips(
             duration=duration,
             fps=fps,
             label=f"episode {mean.episode}: mean return {mean.mean_return:.2f} s",
+            options=config.rollout_options(mean.episode - 1),
         )
         for mean in episode_means(folder, episodes)
     ]

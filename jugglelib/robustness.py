@@ -53,7 +53,7 @@ from jugglelib.pattern_search import SearchConfig, search
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim.catalogue import HELD_OUT, TRAINING, VARIANTS
 from jugglelib.sim.noise import NoiseModel, noise_to_dict
-from jugglelib.sim.rollout import DEFAULT_NOISE
+from jugglelib.sim.rollout import DEFAULT_NOISE, RolloutOptions
 from jugglelib.validate import InputError
 
 #: the pattern search with eREPS's budget of 20 episodes x 25 rollouts = 500 rollouts: 9 generations of
@@ -232,11 +232,10 @@ def run_cell(task: CellTask) -> dict[str, Any]:
     result = evaluate_policy(
         policy,
         rollouts=task.rollouts,
-        max_duration=task.max_duration,
         seed=task.eval_seed,
-        noise=task.noise,
-        variant=VARIANTS[task.variant],
-        nthread=1,
+        options=RolloutOptions(
+            noise=task.noise, variant=VARIANTS[task.variant], max_duration=task.max_duration, nthread=1
+        ),
     )
     cell = {
         "label": task.label,

@@ -18,6 +18,7 @@ from jugglelib.robot import RobotClient, RolloutKey, UnsafeTrajectoryRefused
 from jugglelib.robot.sim_backend import SimBackend
 from jugglelib.sim import feasibility
 from jugglelib.sim.model import HOME_KEY, controls, layout, load_model
+from jugglelib.sim.variant import NOMINAL, BallMass, ModelVariant, PDGains, plant
 from jugglelib.validate import InputError
 
 POLICY = demo_pattern()
@@ -58,12 +59,18 @@ def policies_dir(request):
     return request.config.rootpath / "data" / "policies"
 
 
-def test_the_commanded_torque_is_what_the_scene_applies(policies_dir):
-    """An independent run: the full juggling scene (ball 1 free in the funnel, ball 2 kept out of reach),
-    stepped by hand with the sim's controls; MuJoCo's applied torques match the check's commanded ones
-    before the first throw (then ball 1 leaves the funnel and the scene carries less)."""
+@pytest.mark.parametrize(
+    "variant",
+    [NOMINAL, ModelVariant("heavy ball, soft PD", (BallMass(0.0804), PDGains(kp_scale=0.8, kd_scale=0.8)))],
+    ids=lambda v: v.name,
+)
+def test_the_commanded_torque_is_what_the_scene_applies(policies_dir, variant):
+    """An independent run: the full juggling scene of the model variant (ball 1 free in the funnel, ball 2
+    kept out of reach), stepped by hand with the variant's controls; MuJoCo's applied torques match the
+    check's commanded ones on that variant before the first throw (then ball 1 leaves the funnel and the
+    scene carries less). So a run on a heavier ball or other gains is screened with its own torques."""
     policy = JugglingPolicy.load(policies_dir / "expert.json")
-    model = load_model()
+    model = plant(variant).model
     data = mujoco.MjData(model)
     lay = layout(model)
     mujoco.mj_resetDataKeyframe(model, data, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, HOME_KEY))
@@ -74,17 +81,18 @@ def test_the_commanded_torque_is_what_the_scene_applies(policies_dir):
     t = np.arange(int(round(policy.cycle_start_time / dt))) * dt
     q_ref, qd_ref, _ = policy.reference(t)
     applied = np.empty((len(t), 4))
-    for k, ctrl in enumerate(controls(q_ref, qd_ref)):
+    for k, ctrl in enumerate(controls(q_ref, qd_ref, plant(variant).controller)):
         data.ctrl[lay.actuators] = ctrl
         mujoco.mj_forward(model, data)
         applied[k] = data.qfrc_actuator[lay.arm_dof]
         mujoco.mj_step(model, data)
-    built, own = feasibility._shared()
+    built, own = feasibility._shared(variant)
     _, commanded, _ = feasibility._commanded_torques(built, own, [policy])[0]
     # the seated ball is welded in the check, free (and frictionless) in the scene: their torques differ
-    # by at most its inertial force, 0.067 kg [ploeger2022] x 8 g (the paper's peak [ploeger2020]) x 1.1 m
-    # (its reach from the shoulder: 0.55 + 0.358 + 0.108 + 0.048 m up the chain [ploeger2022]) = 5.8 N m
-    ball = 0.067 * 8 * 9.81 * 1.1
+    # by at most its inertial force, 0.067 kg [ploeger2022] (the variant's mass) x 8 g (the paper's peak
+    # [ploeger2020]) x 1.1 m (its reach from the shoulder: 0.55 + 0.358 + 0.108 + 0.048 m up the chain
+    # [ploeger2022]) = 5.8 N m (7.0 N m for 0.0804 kg)
+    ball = plant(variant).model.body("ball_1").mass[0] * 8 * 9.81 * 1.1
     np.testing.assert_allclose(commanded[: len(t)], applied, atol=ball)
     assert abs(np.abs(commanded[: len(t)]).max() - np.abs(applied).max()) < ball
 

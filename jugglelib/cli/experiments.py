@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import inspect
 import sys
 from pathlib import Path
 
@@ -22,9 +23,19 @@ from jugglelib.cli.settings import (
     variant_of,
 )
 from jugglelib.cli.types import integer, policy_file, positive_float
+from jugglelib.experiments import (
+    ENDURANCE_OPTIONS,
+    EVALUATION_OPTIONS,
+    ablation_study,
+    batch_size_study,
+    endurance,
+    evaluate_policies,
+    evaluate_policy,
+)
 from jugglelib.io import atomic_write_json
 from jugglelib.learners import LEARNERS
 from jugglelib.learning import LearnConfig
+from jugglelib.sim.rollout import RolloutOptions
 from jugglelib.validate import InputError
 
 REPOSITORY = Path(__file__).resolve().parents[2]
@@ -40,7 +51,9 @@ def _data(relative: str) -> Path:
     return local if local.exists() or not (REPOSITORY / "data").is_dir() else REPOSITORY / "data" / relative
 
 
-DEFAULT_POLICY = str(_data("policies/expert.json"))
+#: the settings every default below is read from (the paper's protocol, :class:`LearnConfig`)
+DEFAULTS = LearnConfig()
+DEFAULT_POLICY = str(_data(str(Path(DEFAULTS.policy).relative_to("data"))))
 RESULTS = _data("results")
 
 
@@ -49,7 +62,7 @@ _non_negative_int = integer(0)
 _positive_float = positive_float
 
 
-def _add_protocol_options(parser: argparse.ArgumentParser, *, rollouts: int = 25) -> None:
+def _add_protocol_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--policy",
         type=policy_file,
@@ -57,25 +70,34 @@ def _add_protocol_options(parser: argparse.ArgumentParser, *, rollouts: int = 25
         help="start policy with a Gaussian (default: %(default)s)",
     )
     parser.add_argument(
-        "--episodes", type=_positive_int, default=20, help="eREPS updates (default: %(default)s)"
+        "--episodes",
+        type=_positive_int,
+        default=DEFAULTS.episodes,
+        help="eREPS updates (default: %(default)s)",
     )
     parser.add_argument(
         "--rollouts",
         type=_positive_int,
-        default=rollouts,
+        default=DEFAULTS.rollouts,
         help="rollouts per episode N (default: %(default)s)",
     )
     parser.add_argument(
-        "--epsilon", type=_positive_float, default=2.0, help="KL bound in nats (default: %(default)s)"
+        "--epsilon",
+        type=_positive_float,
+        default=DEFAULTS.epsilon,
+        help="KL bound in nats (default: %(default)s)",
     )
     parser.add_argument(
         "--max-duration",
         type=_positive_float,
-        default=10.0,
+        default=DEFAULTS.max_duration,
         help="s, a rollout stops after this much juggling (default: %(default)s)",
     )
     parser.add_argument(
-        "--algorithm", choices=sorted(LEARNERS), default="ereps", help="learner (default: %(default)s)"
+        "--algorithm",
+        choices=sorted(LEARNERS),
+        default=DEFAULTS.algorithm,
+        help="learner (default: %(default)s)",
     )
     add_learner_options(parser)
     add_noise_options(parser)
@@ -118,6 +140,18 @@ def _config(args: argparse.Namespace, seed: int | None = None) -> LearnConfig:
         learner_options=args.learner_options or {},
         randomization=args.randomize,
     )
+
+
+def _rollout_options(args: argparse.Namespace) -> RolloutOptions:
+    """How the rollouts of evaluate and endurance run: --noise/--no-noise, --variant, --max-duration, --threads."""
+    return RolloutOptions(
+        noise=noise_of(args), variant=variant_of(args), max_duration=args.max_duration, nthread=args.threads
+    )
+
+
+def _default(function, name: str):
+    """The default of ``function``'s parameter ``name`` (the library's, read rather than copied)."""
+    return inspect.signature(function).parameters[name].default
 
 
 def _write_json(args: argparse.Namespace, report: dict) -> None:
@@ -192,7 +226,7 @@ def _add_learn(subparsers) -> None:
     parser.add_argument(
         "--seed",
         type=_non_negative_int,
-        default=0,
+        default=DEFAULTS.seed,
         help="seed of the learner and of the noise (default: %(default)s)",
     )
     parser.add_argument(
@@ -218,17 +252,8 @@ def _add_learn(subparsers) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from jugglelib.experiments import evaluate_policies
-
     report = evaluate_policies(
-        args.policies,
-        out=args.out,
-        rollouts=args.rollouts,
-        max_duration=args.max_duration,
-        seed=args.seed,
-        noise=noise_of(args),
-        variant=variant_of(args),
-        nthread=args.threads,
+        args.policies, out=args.out, rollouts=args.rollouts, seed=args.seed, options=_rollout_options(args)
     )
     _write_json(args, report)
     for name, result in report["policies"].items():
@@ -248,15 +273,23 @@ def _add_evaluate(subparsers) -> None:
     )
     parser.add_argument("policies", nargs="+", type=policy_file, metavar="POLICY", help="policy JSON files")
     parser.add_argument(
-        "--rollouts", type=_positive_int, default=30, help="rollouts per policy (default: %(default)s)"
+        "--rollouts",
+        type=_positive_int,
+        default=_default(evaluate_policy, "rollouts"),
+        help="rollouts per policy (default: %(default)s)",
     )
     parser.add_argument(
         "--max-duration",
         type=_positive_float,
-        default=120.0,
+        default=EVALUATION_OPTIONS.max_duration,
         help="s, cap of each rollout (default: %(default)s)",
     )
-    parser.add_argument("--seed", type=_non_negative_int, default=0, help="noise seed (default: %(default)s)")
+    parser.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        default=_default(evaluate_policy, "seed"),
+        help="noise seed (default: %(default)s)",
+    )
     parser.add_argument(
         "--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)"
     )
@@ -270,18 +303,14 @@ def _add_evaluate(subparsers) -> None:
 
 
 def _endurance(args: argparse.Namespace) -> int:
-    from jugglelib.experiments import endurance
     from jugglelib.policy import JugglingPolicy
 
     report = endurance(
         JugglingPolicy.load(args.policy),
         args.out,
         tries=args.tries,
-        max_duration=args.max_duration,
         seed=args.seed,
-        noise=noise_of(args),
-        variant=variant_of(args),
-        nthread=args.threads,
+        options=_rollout_options(args),
     )
     _write_json(args, report)
     for i, (duration, catches) in enumerate(zip(report["durations"], report["catches"], strict=True)):
@@ -295,12 +324,23 @@ def _add_endurance(subparsers) -> None:
     )
     parser.add_argument("policy", type=policy_file, metavar="POLICY")
     parser.add_argument(
-        "--tries", type=_positive_int, default=3, help="independent tries (default: %(default)s)"
+        "--tries",
+        type=_positive_int,
+        default=_default(endurance, "tries"),
+        help="independent tries (default: %(default)s)",
     )
     parser.add_argument(
-        "--max-duration", type=_positive_float, default=33 * 60.0, help="s (default: %(default)s = 33 min)"
+        "--max-duration",
+        type=_positive_float,
+        default=ENDURANCE_OPTIONS.max_duration,
+        help=f"s (default: %(default)s = {ENDURANCE_OPTIONS.max_duration / 60:g} min)",
     )
-    parser.add_argument("--seed", type=_non_negative_int, default=0, help="noise seed (default: %(default)s)")
+    parser.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        default=_default(endurance, "seed"),
+        help="noise seed (default: %(default)s)",
+    )
     parser.add_argument(
         "--threads", type=_positive_int, default=None, help="simulation threads (default: one per core)"
     )
@@ -335,8 +375,6 @@ def _study(args: argparse.Namespace, study, **options) -> dict:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from jugglelib.experiments import batch_size_study
-
     report = _study(args, batch_size_study, sizes=args.sizes)
     _write_json(args, report)
     for n in args.sizes:
@@ -357,11 +395,14 @@ def _add_sweep(subparsers) -> None:
         "--sizes",
         type=_positive_int,
         nargs="+",
-        default=[10, 25, 50],
-        help="rollouts per episode to compare (default: 10 25 50)",
+        default=list(_default(batch_size_study, "sizes")),
+        help="rollouts per episode to compare (default: %(default)s)",
     )
     parser.add_argument(
-        "--seeds", type=_positive_int, default=20, help="seeds per batch size (default: %(default)s)"
+        "--seeds",
+        type=_positive_int,
+        default=len(_default(batch_size_study, "seeds")),
+        help="seeds per batch size (default: %(default)s)",
     )
     parser.add_argument(
         "--first-seed", type=_non_negative_int, default=0, help="first seed (default: %(default)s)"
@@ -379,8 +420,6 @@ def _add_sweep(subparsers) -> None:
 
 
 def _ablation(args: argparse.Namespace) -> int:
-    from jugglelib.experiments import ablation_study
-
     report = _study(args, ablation_study, algorithms=args.algorithms)
     _write_json(args, report)
     for name in args.algorithms:
@@ -402,11 +441,14 @@ def _add_ablation(subparsers) -> None:
         "--algorithms",
         nargs="+",
         choices=sorted(LEARNERS),
-        default=["ereps", "plain-ereps", "cma-es"],
+        default=list(_default(ablation_study, "algorithms")),
         help="learners to compare",
     )
     parser.add_argument(
-        "--seeds", type=_positive_int, default=5, help="seeds per learner (default: %(default)s)"
+        "--seeds",
+        type=_positive_int,
+        default=len(_default(ablation_study, "seeds")),
+        help="seeds per learner (default: %(default)s)",
     )
     parser.add_argument(
         "--first-seed", type=_non_negative_int, default=0, help="first seed (default: %(default)s)"

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from jugglelib.cli import natnet
+from jugglelib.cli.settings import add_noise_options, add_variant_option, noise_of, variant_of
 from jugglelib.cli.types import integer, positive_float
 from jugglelib.io import atomic_write_json
 from jugglelib.robot import keys
@@ -81,11 +82,8 @@ def _add_serve(subparsers) -> None:
         help="simulated seconds per wall second (default 1: real time)",
     )
     sim.add_argument("--seed", type=integer(0), default=0, help="root seed of the rollout noise (default 0)")
-    sim.add_argument(
-        "--no-noise",
-        action="store_true",
-        help="deterministic rollouts (no launcher, seating or torque noise)",
-    )
+    add_noise_options(sim)  # --noise FILE or --no-noise (no launcher, seating or torque noise)
+    add_variant_option(sim)
     sim.add_argument(
         "--initial-q", type=float, nargs=4, metavar="RAD", help="pose the arm holds at start (default: home)"
     )
@@ -185,14 +183,14 @@ def _serve(args: argparse.Namespace) -> int:
     natnet_server = None
     if args.sim:
         from jugglelib.robot.sim_backend import SimBackend
-        from jugglelib.sim import DEFAULT_NOISE
 
         natnet_server, ball_sink = natnet.live_twin(args) if args.natnet else (None, None)
         backend = SimBackend(
             ball_sink=ball_sink,
             speed=math.inf if args.fast else args.speed,
             seed=args.seed,
-            noise=None if args.no_noise else DEFAULT_NOISE,
+            noise=noise_of(args),
+            variant=variant_of(args),
             initial_q=args.initial_q,
             ball_every=args.ball_every,
             **({"robot_id": args.robot_id} if args.robot_id else {}),

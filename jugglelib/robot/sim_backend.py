@@ -43,6 +43,7 @@ from jugglelib.robot.protocol import RolloutKey
 from jugglelib.sim.model import HOME_KEY, controls, layout, load_model
 from jugglelib.sim.noise import NoiseModel, draw_episode, draw_torques
 from jugglelib.sim.rollout import DEFAULT_NOISE, initial_qpos
+from jugglelib.sim.variant import NOMINAL, ModelVariant, VariantError, plant, scene_spec
 from jugglelib.wam import N_JOINTS, wam4
 
 _PACE_SLACK = 0.001  # s: sleep only when this far ahead of the wall clock
@@ -54,7 +55,10 @@ class SimBackend(RobotBackend):
     ``speed``: simulated seconds per wall-clock second (``math.inf``: unpaced); ``seed``: root of the
     rollout noise; ``noise``: a :class:`jugglelib.sim.NoiseModel` or None (deterministic);
     ``initial_q``: the pose the arm holds at start (default: the scene's home keyframe, the juggling
-    start pose); ``ball_every``: ball observations every this many control steps; ``ball_sink``: an
+    start pose); ``variant``: the :class:`jugglelib.sim.ModelVariant` simulated (its edits of the masses,
+    inertials, friction and contacts; one that changes the PD, the control delay, the balls' radius or the
+    release point is refused, since the stepping below runs the nominal ones); ``ball_every``: ball
+    observations every this many control steps; ``ball_sink``: an
     object told the balls as they move during rollouts (``start(balls)``, ``sample(t, balls)``, ``end()``;
     :class:`jugglelib.tracking.live.LiveTwin` streams them as NatNet frames).
     """
@@ -67,6 +71,7 @@ class SimBackend(RobotBackend):
         speed: float = 1.0,
         seed: int = 0,
         noise: NoiseModel | None = DEFAULT_NOISE,
+        variant: ModelVariant = NOMINAL,
         initial_q=None,
         ball_every: int = 1,
         robot_id: str = "wam4-mujoco-twin",
@@ -88,7 +93,8 @@ class SimBackend(RobotBackend):
         self._ball_sink = ball_sink
         self._spec = wam4()
         self.control_dt = self._spec.control_dt
-        self._model = load_model()
+        self.variant = _twin_variant(variant)
+        self._model = load_model() if variant == NOMINAL else scene_spec(variant).compile()
         if self._model.opt.timestep != self.control_dt:
             raise RuntimeError(
                 f"model timestep {self._model.opt.timestep} s differs from control_dt {self.control_dt} s"
@@ -301,3 +307,25 @@ class SimBackend(RobotBackend):
             ball_position=ball_log[kept] if rollout is not None else None,
             release_time=release_time,
         )
+
+
+def _twin_variant(variant: ModelVariant) -> ModelVariant:
+    """``variant`` if the twin can run it: one whose controller (gains, delay), balls' radius and release
+    point are the nominal ones (what :meth:`SimBackend.run` and the rollout's start use)."""
+    if not isinstance(variant, ModelVariant):
+        raise TypeError(f"variant must be a jugglelib.sim.ModelVariant, got {type(variant).__name__}")
+    edited, nominal = plant(variant), plant(NOMINAL)
+    for name, a, b in (
+        ("PD gain Kp", edited.controller.kp, nominal.controller.kp),
+        ("PD gain Kd", edited.controller.kd, nominal.controller.kd),
+        ("control delay", edited.controller.delay, nominal.controller.delay),
+        ("ball radius", edited.ball_radius, nominal.ball_radius),
+        ("release point", edited.release, nominal.release),
+    ):
+        if not np.array_equal(a, b):
+            raise VariantError(
+                f"variant {variant.name!r} changes the {name} ({np.round(a, 6).tolist()} instead of "
+                f"{np.round(b, 6).tolist()}), which the twin does not simulate yet; run it with "
+                "jugglelib.sim.rollouts"
+            )
+    return variant

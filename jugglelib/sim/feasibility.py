@@ -8,7 +8,9 @@ seated in it:
 **Torque.** The paper's controller is PD with gravity compensation [ploeger2020], and the simulation
 saturates its command at the torque limits (150, 125, 40, 60) N m of the lab's model [ploeger2022]
 (``assets/wam4.json``).
-Two torques are computed, by MuJoCo's dynamics of the arm with the funnel's and the seated ball's mass:
+Two torques are computed, by MuJoCo's dynamics of the arm with the funnel's and the seated ball's mass
+(of the model variant checked, :mod:`jugglelib.sim.variant`: its masses, its geometry and its PD gains and
+delay, so a run on a heavier ball or other gains is screened with its own torques):
 
 * ``command`` (checked): the torque the controller commands while the arm follows the reference,
   tau_cmd(t) = Kp (q_ref - q) + Kd (qd_ref - qd) + g(q), along the arm's simulated response (MuJoCo
@@ -35,6 +37,7 @@ the pair of bodies, the value, the limit and the time.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections.abc import Sequence
@@ -48,7 +51,8 @@ import numpy as np
 from jugglelib import spline
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import funnel
-from jugglelib.sim.model import SCENE_PATH, SEAT_SITE, controls
+from jugglelib.sim.model import SEAT_SITE, Controller
+from jugglelib.sim.variant import NOMINAL, ModelVariant, plant, scene_spec
 from jugglelib.validate import InputError, float_array, positive
 from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
 
@@ -213,12 +217,14 @@ class _Model:
     obstacles: tuple[tuple[str, int], ...]
     pairs: tuple[tuple[int, int], ...]  # indices into moving x obstacles
     sensors: slice  # the commanded joint torques
+    controller: Controller  # the variant's PD (:attr:`jugglelib.sim.variant.Plant.controller`)
 
 
-def _build() -> _Model:
-    """The scene without the balls in flight: each moving part and obstacle one set of named geoms, ball 1
-    welded at the ball seat (its mass and inertia kept), the torque limit unclipped, joint-torque sensors."""
-    spec = mujoco.MjSpec.from_file(str(SCENE_PATH))
+def _build(variant: ModelVariant) -> _Model:
+    """The scene of ``variant`` without the balls in flight: each moving part and obstacle one set of named
+    geoms, ball 1 welded at the ball seat (its mass and inertia kept), the torque limit unclipped,
+    joint-torque sensors."""
+    spec = scene_spec(variant)
     ball = spec.body("ball_1")
     ball_geom = ball.geoms[0]
     ball_radius, ball_mass = float(ball_geom.size[0]), float(ball_geom.mass)
@@ -273,23 +279,33 @@ def _build() -> _Model:
         for k, (b, _) in enumerate(parts["obstacles"])
         if (a, b) not in EXEMPT
     )
-    return _Model(model, tuple(parts["moving"]), tuple(parts["obstacles"]), pairs, slice(0, N_JOINTS))
+    controller = plant(variant).controller
+    return _Model(
+        model, tuple(parts["moving"]), tuple(parts["obstacles"]), pairs, slice(0, N_JOINTS), controller
+    )
 
 
-_BUILT: _Model | None = None
 _BUILD_LOCK = threading.Lock()
 _LOCAL = threading.local()
 
 
-def _shared() -> tuple[_Model, mujoco.MjData]:
-    """The compiled model (built once per process) and this thread's MjData."""
-    global _BUILT
+@functools.cache
+def _built(variant: ModelVariant) -> _Model:
+    return _build(variant)
+
+
+def _shared(variant: ModelVariant = NOMINAL) -> tuple[_Model, mujoco.MjData]:
+    """The compiled model of ``variant`` (built once per process and variant) and this thread's MjData."""
+    if not isinstance(variant, ModelVariant):
+        raise TypeError(f"variant must be a jugglelib.sim.ModelVariant, got {type(variant).__name__}")
     with _BUILD_LOCK:
-        if _BUILT is None:
-            _BUILT = _build()
-    if getattr(_LOCAL, "data", None) is None:
-        _LOCAL.data = mujoco.MjData(_BUILT.model)
-    return _BUILT, _LOCAL.data
+        built = _built(variant)
+    datas = getattr(_LOCAL, "data", None)
+    if datas is None:
+        datas = _LOCAL.data = {}
+    if variant not in datas:
+        datas[variant] = mujoco.MjData(built.model)
+    return built, datas[variant]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -340,10 +356,11 @@ def _commanded_torques(
     n = max(steps)
     controls_batch = np.empty((len(policies), n, model.nu))
     references = []
+    controller = built.controller
     for i, policy in enumerate(policies):
         t = np.arange(n) * dt
-        q_ref, qd_ref, _ = policy.reference(t)
-        controls_batch[i] = controls(q_ref, qd_ref)
+        q_ref, qd_ref, _ = policy.reference(controller.reference_time(t))
+        controls_batch[i] = controller.controls(q_ref, qd_ref)
         references.append(q_ref)
     size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     initial = np.zeros((len(policies), size))
@@ -471,8 +488,10 @@ def check_many(
     *,
     exact: bool = True,
     until: float | None = None,
+    variant: ModelVariant = NOMINAL,
 ) -> list[FeasibilityReport]:
-    """:func:`check` of several policies; the torque simulations run in one native call."""
+    """:func:`check` of several policies on the model ``variant``; the torque simulations run in one
+    native call."""
     limits = FeasibilityLimits() if limits is None else limits
     if not isinstance(limits, FeasibilityLimits):
         raise TypeError(f"limits must be a FeasibilityLimits, got {type(limits).__name__}")
@@ -481,7 +500,7 @@ def check_many(
             raise TypeError(f"policies[{i}] must be a JugglingPolicy, got {type(policy).__name__}")
     if not policies:
         return []
-    built, data = _shared()
+    built, data = _shared(variant)
     if until is not None:
         until = positive(until, "until", unit="s")
     commands = _commanded_torques(built, data, policies, until)
@@ -492,22 +511,30 @@ def check_many(
 
 
 def screen(
-    policies: Sequence[JugglingPolicy | None], reasons: Sequence[str], limits: FeasibilityLimits | None = None
+    policies: Sequence[JugglingPolicy | None],
+    reasons: Sequence[str],
+    limits: FeasibilityLimits | None = None,
+    *,
+    variant: ModelVariant = NOMINAL,
 ) -> tuple[list[JugglingPolicy | None], list[str]]:
-    """The screening of sampled parameters (learning, pattern search): each policy that fails the torque or
-    clearance check becomes None with its report's first findings as the reason; None entries stay."""
+    """The screening of sampled parameters (learning, pattern search) on the model ``variant`` the
+    rollouts will run on: each policy that fails the torque or clearance check becomes None with its
+    report's first findings as the reason; None entries stay."""
     kept = [i for i, policy in enumerate(policies) if policy is not None]
     screened, why = list(policies), list(reasons)
-    for i, report in zip(kept, check_many([policies[i] for i in kept], limits, exact=False), strict=True):
+    reports = check_many([policies[i] for i in kept], limits, exact=False, variant=variant)
+    for i, report in zip(kept, reports, strict=True):
         if not report.ok:
             screened[i], why[i] = None, str(FeasibilityError(report))
     return screened, why
 
 
-def refusal(policy: JugglingPolicy, limits: FeasibilityLimits | None = None) -> str | None:
-    """Why ``policy`` fails the torque or clearance check (the first findings, one line), or None if it
-    passes: the hook for a caller that only needs the verdict (the tuning panel's search)."""
-    report = check(policy, limits, exact=False)
+def refusal(
+    policy: JugglingPolicy, limits: FeasibilityLimits | None = None, *, variant: ModelVariant = NOMINAL
+) -> str | None:
+    """Why ``policy`` fails the torque or clearance check on ``variant`` (the first findings, one line),
+    or None if it passes: the hook for a caller that only needs the verdict (the tuning panel's search)."""
+    report = check(policy, limits, exact=False, variant=variant)
     return None if report.ok else str(FeasibilityError(report))
 
 
@@ -518,14 +545,16 @@ def check(
     exact: bool = True,
     raise_on_violation: bool = False,
     until: float | None = None,
+    variant: ModelVariant = NOMINAL,
 ) -> FeasibilityReport:
     """Torque and clearance of ``policy`` over the hold, the stroke and one cycle (see the module docstring),
-    or up to ``until`` s if that comes first (the robot server passes the rollout's duration).
+    or up to ``until`` s if that comes first (the robot server passes the rollout's duration), on the model
+    ``variant`` (its masses, geometry and PD: the torques a run on that variant commands).
 
     ``exact`` also computes the inverse dynamics of the reference (reported, not checked). With
     ``raise_on_violation``, a failure raises :class:`FeasibilityError` instead of returning.
     """
-    report = check_many([policy], limits, exact=exact, until=until)[0]
+    report = check_many([policy], limits, exact=exact, until=until, variant=variant)[0]
     if raise_on_violation and not report.ok:
         raise FeasibilityError(report)
     return report

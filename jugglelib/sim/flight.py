@@ -63,7 +63,8 @@ import numpy as np
 
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import funnel
-from jugglelib.sim.model import BALL_NAMES, SCENE_PATH, SEAT_SITE, controls, release_point
+from jugglelib.sim.model import BALL_NAMES, SEAT_SITE, release_point
+from jugglelib.sim.variant import NOMINAL, ModelVariant, plant, scene_spec
 from jugglelib.validate import InputError, float_array, positive
 
 __all__ = [
@@ -352,17 +353,21 @@ class _Record:
 class FlightModel:
     """The arm of the scene, alone, for fast predictions: :meth:`predict` maps a policy to its flights.
 
-    Built once (the scene compiled without its balls, with the ball seat's sensors and a payload body for
-    a held ball; about 50 ms) and reused; not thread-safe (one :class:`mujoco.MjData`).
+    ``variant``: the model variant predicted (:mod:`jugglelib.sim.variant`: its balls, launcher, inertials
+    and PD, the controller of :attr:`jugglelib.sim.variant.Plant.controller`). Built once (the scene
+    compiled without its balls, with the ball seat's sensors and a payload body for a held ball; about
+    50 ms) and reused; not thread-safe (one :class:`mujoco.MjData`).
     """
 
     WINDOW = 0.2  # s of arm motion rolled out at a time (the rest is redone after an event)
 
-    def __init__(self, scene_path=SCENE_PATH, *, ride: bool = True):
+    def __init__(self, variant: ModelVariant = NOMINAL, *, ride: bool = True):
         self.ride = bool(
             ride
         )  # False: released where it leaves the seat (the ablation of the agreement table)
-        spec = mujoco.MjSpec.from_file(str(scene_path))
+        self.variant = variant
+        self.controller = plant(variant).controller
+        spec = scene_spec(variant)
         scene = spec.compile()
         ball = mujoco.mj_name2id(scene, mujoco.mjtObj.mjOBJ_BODY, BALL_NAMES[0])
         self.ball_mass = float(scene.body_mass[ball])
@@ -547,8 +552,9 @@ class FlightModel:
         dt = self.dt
         horizon = int(math.ceil((max(t.catch_time for t in schedule) + LATE_LANDING) / dt))
         window = int(round(self.WINDOW / dt))
-        q_ref, qd_ref, _ = policy.reference(np.arange(horizon + window + 1) * dt)
-        control = controls(q_ref, qd_ref)
+        times = self.controller.reference_time(np.arange(horizon + window + 1) * dt)
+        q_ref, qd_ref, _ = policy.reference(times)
+        control = self.controller.controls(q_ref, qd_ref)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = policy.start_position
         state = np.empty(mujoco.mj_stateSize(self.model, self._spec))
@@ -739,7 +745,7 @@ class Agreement:
 def agreement(
     policy: JugglingPolicy, model: FlightModel | None = None, *, drag: Drag | None = None
 ) -> tuple[Agreement, ...]:
-    """Each predicted flight of ``policy`` against a noise-free simulated rollout.
+    """Each predicted flight of ``policy`` against a noise-free simulated rollout (on the model's variant).
 
     A flight is compared only where the simulation went as the prediction assumes: every flight that
     landed before its release was caught in the simulated funnel (the ball within 2 cm of the seat,
@@ -753,7 +759,8 @@ def agreement(
     prediction = model.predict(policy, drag=drag)
     dt, g = model.dt, model.gravity
     duration = dt * math.ceil(prediction.seat_times[-1] / dt)
-    recording = rollouts(policy, 1, noise=None, max_duration=duration, record=True).recording
+    options = {"noise": None, "variant": model.variant, "max_duration": duration, "record": True}
+    recording = rollouts(policy, 1, **options).recording
     balls, seats = recording.balls[0], recording.seat[0]
     second = (balls[2:] - 2.0 * balls[1:-1] + balls[:-2]) / dt**2
     free = np.all(np.abs(second - g) < 1e-6, axis=-1)  # (T - 2, 2): x[j], x[j+1], x[j+2] on one parabola

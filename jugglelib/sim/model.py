@@ -6,6 +6,7 @@ The model files ship inside the package (``jugglelib/assets/wam4/``: ``wam4.xml`
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -13,7 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
+from jugglelib.wam import JOINT_NAMES, N_JOINTS
 
 MODEL_DIR = Path(str(resources.files("jugglelib") / "assets" / "wam4"))
 SCENE_PATH = MODEL_DIR / "scene.xml"
@@ -124,11 +125,54 @@ def release_point(model: mujoco.MjModel) -> np.ndarray:
     return model.qpos0[adr : adr + 3].copy()
 
 
-def controls(q_ref, qd_ref) -> np.ndarray:
-    """Actuator controls of the native PD: ctrl = Kp q_ref + Kd qd_ref (N m), gains from :func:`jugglelib.wam.wam4`.
+@dataclass(frozen=True, eq=False)
+class Controller:
+    """The joint controller of a rollout, the one PD law of jugglelib: ctrl_k = Kp q_ref(s_k) + Kd qd_ref(s_k)
+    with s_k = max(t_k - delay, 0) (:meth:`controls`, :meth:`reference_time`).
 
-    With the actuators' bias -Kp q - Kd qd this commands Kp (q_ref - q) + Kd (qd_ref - qd) before the
-    gravity compensation is added and the sum saturated at the torque limits.
+    With the actuators' bias -Kp q - Kd qd (and gain 1) MuJoCo then applies Kp (q_ref - q) + Kd (qd_ref - qd)
+    before the gravity compensation is added and the sum saturated at the torque limits. The gains are
+    the compiled model's (:func:`controller_of`), so an edit of the actuators' gains
+    (:class:`jugglelib.sim.variant.PDGains`) changes feedback and feed-forward alike.
     """
-    spec = wam4()
-    return spec.kp * np.asarray(q_ref, dtype=float) + spec.kd * np.asarray(qd_ref, dtype=float)
+
+    kp: np.ndarray  # (4,) N m / rad, JOINT_NAMES order
+    kd: np.ndarray  # (4,) N m s / rad
+    delay: float = 0.0  # s, how late the reference reaches the controller
+
+    def controls(self, q_ref, qd_ref) -> np.ndarray:
+        """Actuator controls (N m), same shape as ``q_ref`` (..., 4) rad and ``qd_ref`` (..., 4) rad/s."""
+        return self.kp * np.asarray(q_ref, dtype=float) + self.kd * np.asarray(qd_ref, dtype=float)
+
+    def reference_time(self, t) -> np.ndarray:
+        """The reference's time s = max(t - delay, 0) (s) the controller sees at time ``t`` (s)."""
+        return np.maximum(np.asarray(t, dtype=float) - self.delay, 0.0)
+
+
+def controller_of(model: mujoco.MjModel) -> Controller:
+    """The PD of a compiled model: Kp, Kd read from its arm actuators' bias (-Kp q - Kd qd), no delay.
+
+    Raises ValueError when an arm actuator's gain is not 1 (the controls would not be N m).
+    """
+    actuators = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name) for name in JOINT_NAMES]
+    if min(actuators) < 0:
+        raise ValueError(f"the model lacks an actuator of the joints {JOINT_NAMES}")
+    if not np.all(model.actuator_gainprm[actuators, 0] == 1.0):
+        raise ValueError("the arm's actuators must keep gain 1 (ctrl in N m)")
+    kp, kd = -model.actuator_biasprm[actuators, 1], -model.actuator_biasprm[actuators, 2]
+    for array in (kp, kd):
+        array.setflags(write=False)
+    return Controller(kp=kp, kd=kd)
+
+
+@functools.cache
+def nominal_controller() -> Controller:
+    """The PD of the nominal scene (:func:`controller_of` of :func:`load_model`): Kp = (200, 300, 100,
+    100) N m/rad, Kd = (7, 15, 5, 2.5) N m s/rad, the lab's gains [ploeger2022] (``assets/wam4/README.md``)."""
+    return controller_of(load_model())
+
+
+def controls(q_ref, qd_ref, controller: Controller | None = None) -> np.ndarray:
+    """Actuator controls of the native PD, ctrl = Kp q_ref + Kd qd_ref (N m): :meth:`Controller.controls`
+    of ``controller`` (default: :func:`nominal_controller`)."""
+    return (nominal_controller() if controller is None else controller).controls(q_ref, qd_ref)

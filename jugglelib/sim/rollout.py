@@ -5,7 +5,7 @@ and ball 1 seated in the funnel. The policy's reference (q_ref, qd_ref) is sampl
 (t_k = k dt, dt = control_dt = the 2 ms physics step) and turned into actuator controls
 ctrl_k = Kp q_ref(s_k) + Kd qd_ref(s_k) (+ torque noise) with s_k = max(t_k + delta - d, 0) (delta the
 release-time noise, d the controller's delay, 0 s unless a model variant sets one; Kp, Kd the compiled
-model's gains, :mod:`jugglelib.sim.variant`), so the whole controller
+model's gains, :class:`jugglelib.sim.model.Controller`, the one PD law), so the whole controller
 tau = clip(Kp (q_ref - q) + Kd (qd_ref - qd) + g(q)) runs inside MuJoCo's step: no Python per step.
 
 Rollouts run on ``mujoco.batch.Batch`` (one state row per rollout, stepped by MuJoCo's thread pool) in
@@ -228,9 +228,9 @@ def simulate(
         for reference, rows in _groups([references[i] for i in alive]):
             # one call per distinct reference: each rollout's clock shifted by its release delay, and
             # the reference reaching the controller late by the controller's delay
-            shifted = t[None, :] + episode.release_delay[alive[rows], None] - controller.delay
-            q_ref, qd_ref = reference(np.maximum(shifted, 0.0).ravel())
-            ctrl = controller.kp * q_ref + controller.kd * qd_ref
+            released = t[None, :] + episode.release_delay[alive[rows], None]
+            q_ref, qd_ref = reference(controller.reference_time(released).ravel())
+            ctrl = controller.controls(q_ref, qd_ref)
             control[np.ix_(rows, np.arange(steps), lay.actuators)] = ctrl.reshape(len(rows), steps, N_JOINTS)
         torques = draw_torques(noise, [rngs[i] for i in alive], steps)
         if torques is not None:

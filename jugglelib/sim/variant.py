@@ -54,7 +54,15 @@ import numpy as np
 from jugglelib import validate
 from jugglelib.io import read_json
 from jugglelib.kinds import Kinds
-from jugglelib.sim.model import BALL_NAMES, SCENE_PATH, Layout, layout, release_point
+from jugglelib.sim.model import (
+    BALL_NAMES,
+    SCENE_PATH,
+    Controller,
+    Layout,
+    controller_of,
+    layout,
+    release_point,
+)
 from jugglelib.validate import InputError
 from jugglelib.wam import JOINT_NAMES, N_JOINTS
 
@@ -77,20 +85,12 @@ __all__ = [
     "Plant",
     "VariantError",
     "plant",
+    "scene_spec",
 ]
 
 
 class VariantError(InputError):
     """A model variant that cannot be read or applied (unknown edit, bad field)."""
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Controller:
-    """The joint controller of a rollout: ctrl_k = Kp q_ref(t_k - delay) + Kd qd_ref(t_k - delay)."""
-
-    kp: np.ndarray  # (4,) N m / rad, JOINT_NAMES order
-    kd: np.ndarray  # (4,) N m s / rad
-    delay: float = 0.0  # s, how late the reference reaches the controller
 
 
 #: every edit class by its ``kind``, filled in as the classes are defined
@@ -422,24 +422,28 @@ class Plant:
     controller: Controller
 
 
-@functools.cache
-def plant(variant: ModelVariant = NOMINAL) -> Plant:
-    """The :class:`Plant` of ``variant``, compiled once and kept (the cache is keyed on the variant)."""
+def scene_spec(variant: ModelVariant = NOMINAL) -> mujoco.MjSpec:
+    """A fresh specification of the scene with ``variant``'s model edits applied (not compiled): what
+    :func:`plant`, the feasibility checks (:mod:`jugglelib.sim.feasibility`) and the flight model
+    (:mod:`jugglelib.sim.flight`) build their models from."""
     if not isinstance(variant, ModelVariant):
         raise VariantError(f"variant must be a jugglelib.sim.ModelVariant, got {type(variant).__name__}")
     spec = mujoco.MjSpec.from_file(str(SCENE_PATH))
     for edit in variant.edits:
         edit.edit_model(spec)
-    model = spec.compile()
+    return spec
+
+
+@functools.cache
+def plant(variant: ModelVariant = NOMINAL) -> Plant:
+    """The :class:`Plant` of ``variant``, compiled once and kept (the cache is keyed on the variant)."""
+    model = scene_spec(variant).compile()
     lay = layout(model)
-    if not np.all(model.actuator_gainprm[lay.actuators, 0] == 1.0):
-        raise VariantError(f"variant {variant.name!r}: the arm's actuators must keep gain 1 (ctrl in N m)")
-    controller = Controller(
-        kp=-model.actuator_biasprm[lay.actuators, 1], kd=-model.actuator_biasprm[lay.actuators, 2]
-    )
+    try:
+        controller = controller_of(model)
+    except ValueError as exc:
+        raise VariantError(f"variant {variant.name!r}: {exc}") from exc
     for edit in variant.edits:
         controller = edit.edit_controller(controller)
-    for array in (controller.kp, controller.kd):
-        array.setflags(write=False)
     radius = float(model.geom_size[model.geom(BALL_NAMES[0]).id, 0])
     return Plant(model, lay, release_point(model), radius, controller)
