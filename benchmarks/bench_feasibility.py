@@ -21,6 +21,7 @@ import numpy as np
 from timing import median_seconds
 
 from jugglelib import safety, sim
+from jugglelib.learning import RunFolder
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import feasibility
 from jugglelib.wam import JOINT_NAMES
@@ -32,7 +33,7 @@ def _files(arguments: list[str]) -> list[Path]:
     if arguments:
         return [Path(a) for a in arguments]
     return sorted((ROOT / "data" / "policies").glob("*.json")) + sorted(
-        (ROOT / "data" / "results").rglob("final_policy.json")
+        (ROOT / "data" / "results").rglob(RunFolder.FINAL_POLICY)
     )
 
 

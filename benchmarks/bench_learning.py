@@ -23,7 +23,7 @@ from bench_rollouts import initial_states, raw_rollout
 
 from jugglelib.executors import open_executor
 from jugglelib.experiments import batch_size_study
-from jugglelib.learning import LearnConfig, learn
+from jugglelib.learning import LearnConfig, RunFolder, learn
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import load_model
 from jugglelib.sim.model import controls
@@ -63,7 +63,7 @@ def main() -> None:
         result = learn(config, Path(tmp) / "run", figures=False)
         learn_seconds = time.perf_counter() - start
         steps = int(round(result.returns.sum() / dt))
-        final = JugglingPolicy.load(Path(tmp) / "run" / "final_policy.json")
+        final = RunFolder(Path(tmp) / "run").final_policy()
         raw_seconds = raw_equivalent(final, steps, args.rollouts, nthread=2)
         print(
             f"learn: {args.episodes} x {args.rollouts} rollouts, {steps:,} juggling steps ({steps * dt:.0f} s simulated)"

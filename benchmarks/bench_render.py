@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from jugglelib import render
+from jugglelib.learning import RunFolder
 from jugglelib.policy import JugglingPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +60,7 @@ def size(text: str) -> tuple[int, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--policy", type=Path, default=ROOT / "data" / "results" / "learn" / "final_policy.json"
+        "--policy", type=Path, default=RunFolder(ROOT / "data" / "results" / "learn").final_policy_file
     )
     parser.add_argument("--frames", type=int, default=30, help="frames timed per size")
     parser.add_argument("--rounds", type=int, default=5, help="rounds the sizes take turns in")

@@ -26,7 +26,7 @@ import numpy as np
 from jugglelib import figures
 from jugglelib.executors import run_tasks
 from jugglelib.io import atomic_write_json
-from jugglelib.learning import LearnConfig, RunFolder, learn
+from jugglelib.learning import LearnConfig, RunFolder, learn_or_resume
 from jugglelib.policy import JugglingPolicy
 from jugglelib.seeds import ENDURANCE_STREAM, EVALUATION_STREAM, episode_seed
 from jugglelib.sim.rollout import RolloutOptions
@@ -121,10 +121,8 @@ class SeedTask:
 def run_seed(task: SeedTask) -> dict[str, Any]:
     """Learn (or resume) into ``task.out``, then evaluate the final policy mean; a plain dict of figures."""
     config = dataclasses.replace(task.config, nthread=1)
-    folder = RunFolder(task.out)
-    resume = folder.config_file.exists()
-    result = learn(config, task.out, resume=resume, figures=False)
-    final = JugglingPolicy.load(Path(task.out) / "final_policy.json")
+    result = learn_or_resume(config, task.out, figures=False)
+    final = RunFolder(task.out).final_policy()
     evaluation = evaluate_policy(
         final,
         rollouts=task.eval_rollouts,

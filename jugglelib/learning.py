@@ -22,6 +22,7 @@ an episode's rollouts do not depend on how earlier episodes were executed, inter
 Run folder (``out``)::
 
     config.json                 the LearnConfig
+    start_policy.json           a copy of the start policy (with its Gaussian): resume needs no other file
     episodes/episode_007.npz    thetas (N, 21), returns (N,), catches (N,), safe (N,) of episode 7,
                                 durations (N,) s when the objective is not the juggling duration itself,
                                 and with domain randomisation the episode's variant (a JSON string)
@@ -288,7 +289,20 @@ class LearnResult:
 
 
 class RunFolder:
-    """Paths and atomic reads/writes of a learning run folder (see the module docstring)."""
+    """The one owner of a learning run folder (the module docstring lists its files): every file name, every
+    reader, and the check that it holds a finished run of given settings (as pycma's ``CMADataLogger`` owns
+    its files).
+
+    One numbering: episode ``k`` counts from 0 in the code and in the file names (``episode_000.npz`` is the
+    first episode); only what people read (progress bars, figures, video labels, ``render --episodes``)
+    counts from 1, converted where it is shown.
+    """
+
+    CONFIG = "config.json"
+    START_POLICY = "start_policy.json"
+    FINAL_POLICY = "final_policy.json"
+    SUMMARY = "summary.json"
+    LEARNING_CURVE = "figures/learning_curve.png"
 
     def __init__(self, out: str | os.PathLike):
         self.out = Path(out)
@@ -297,11 +311,29 @@ class RunFolder:
         return self.out / "episodes" / f"episode_{k:03d}.npz"
 
     def learner_file(self, k: int) -> Path:
+        """The learner state after episode ``k``'s update."""
         return self.out / "learner" / f"episode_{k:03d}.json"
 
     @property
     def config_file(self) -> Path:
-        return self.out / "config.json"
+        return self.out / self.CONFIG
+
+    @property
+    def start_policy_file(self) -> Path:
+        """The copy of the start policy (with its Gaussian) the run began from."""
+        return self.out / self.START_POLICY
+
+    @property
+    def final_policy_file(self) -> Path:
+        return self.out / self.FINAL_POLICY
+
+    @property
+    def summary_file(self) -> Path:
+        return self.out / self.SUMMARY
+
+    @property
+    def learning_curve_file(self) -> Path:
+        return self.out / self.LEARNING_CURVE
 
     def completed_episodes(self) -> int:
         """Number of episodes whose rollouts and learner state are both on disk (consecutive from 0)."""
@@ -314,9 +346,47 @@ class RunFolder:
         try:
             return LearnConfig.from_dict(json.loads(self.config_file.read_text()))
         except FileNotFoundError as exc:
-            raise ConfigError(f"{self.out} is not a learning run folder (no config.json)") from exc
+            raise ConfigError(f"{self.out} is not a learning run folder (no {self.CONFIG})") from exc
+
+    def finished(self, config: LearnConfig) -> bool:
+        """Whether the folder holds a finished run of ``config``'s settings (the thread count aside): the
+        same config, all its episodes and the final policy."""
+        return (
+            self.final_policy_file.exists()
+            and self.config_file.exists()
+            and self.completed_episodes() == config.episodes
+            and self.read_config().without_threads() == config.without_threads()
+        )
+
+    def start_policy(self) -> JugglingPolicy:
+        """The policy the run started from: the folder's copy; for a folder written before runs kept one,
+        the config's path as stored, else that relative path under a folder above the run."""
+        if self.start_policy_file.exists():
+            return JugglingPolicy.load(self.start_policy_file)
+        stored = Path(self.read_config().policy)
+        if stored.is_absolute() or stored.exists():
+            return JugglingPolicy.load(stored)
+        for parent in self.out.resolve().parents:
+            if (parent / stored).exists():
+                return JugglingPolicy.load(parent / stored)
+        raise ConfigError(
+            f"{self.out} has no {self.START_POLICY}, and its start policy {stored} is not found from here "
+            f"nor above the folder"
+        )
+
+    def final_policy(self) -> JugglingPolicy:
+        return JugglingPolicy.load(self.final_policy_file)
+
+    def sampling_mean(self, k: int) -> np.ndarray:
+        """The mean of the Gaussian episode ``k``'s rollouts were drawn from: the start policy's for k = 0,
+        else the learner's after episode k - 1."""
+        if k == 0:
+            return self.start_policy().mean
+        algorithm = self.read_config().algorithm
+        return learners.learner_class(algorithm).load(self.learner_file(k - 1)).mean
 
     def load_episodes(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Returns and catches (count, N) of episodes 0 .. count - 1."""
         returns, catches = [], []
         for k in range(count):
             with np.load(self.episode_file(k)) as data:
@@ -330,22 +400,26 @@ def learn(
     out: str | os.PathLike,
     *,
     resume: bool = False,
-    on_episode: Callable[[int, np.ndarray], None] | None = None,
+    on_episode: Callable[[int, Evaluation], None] | None = None,
     figures: bool = True,
+    start: JugglingPolicy | None = None,
 ) -> LearnResult:
     """Run (or, with ``resume``, continue) the learning protocol into the run folder ``out``.
 
-    ``on_episode(k, returns)`` is called after each episode (progress bars). A resumed run gives the same
-    result as an uninterrupted one with the same config, bit for bit.
+    ``on_episode(k, evaluation)`` is called after each episode (progress bars; an exception raised there
+    stops the run, which ``resume`` continues). ``start``: the start policy (with a Gaussian) when it is
+    not the file ``config.policy`` (the tuning panel's pattern); either way the folder keeps a copy, which
+    a resumed run starts from. A resumed run gives the same result as an uninterrupted one with the same
+    config, bit for bit.
     """
     folder = RunFolder(out)
-    start = JugglingPolicy.load(config.policy)
     if resume:
         stored = folder.read_config()
         if stored.without_threads() != config.without_threads():
             raise ConfigError(
                 f"cannot resume {folder.out}: its config {stored.to_dict()} differs from {config.to_dict()}"
             )
+        start = folder.start_policy() if start is None else start
         done = folder.completed_episodes()
         learner = (
             make_learner(config, start)
@@ -357,9 +431,11 @@ def learn(
             raise ConfigError(
                 f"{folder.out} already holds a run; pass resume=True (--resume) or choose another folder"
             )
+        start = JugglingPolicy.load(config.policy) if start is None else start
+        learner = make_learner(config, start)
+        start.save(folder.start_policy_file, overwrite=True)
         atomic_write_json(folder.config_file, config.to_dict())
         done = 0
-        learner = make_learner(config, start)
     plain_duration = isinstance(config.objective, JugglingDuration)  # then returns are the durations
     for k in range(done, config.episodes):
         thetas, evaluation = run_episode(learner, start, config, k)
@@ -377,14 +453,14 @@ def learn(
         learner.tell(thetas, evaluation.returns)
         learner.save(folder.learner_file(k))
         if on_episode is not None:
-            on_episode(k, evaluation.returns)
+            on_episode(k, evaluation)
     returns, catches = folder.load_episodes(config.episodes)
     final = start.from_vector(learner.mean).with_gaussian(learner.mean, learner.cov)
     final = _named(final, f"learned ({config.algorithm}, seed {config.seed})")
-    final.save(folder.out / "final_policy.json", overwrite=True)
+    final.save(folder.final_policy_file, overwrite=True)
     history = tuple(learner.history)
     atomic_write_json(
-        folder.out / "summary.json",
+        folder.summary_file,
         {
             "config": config.to_dict(),
             "mean_return": returns.mean(axis=1),
@@ -396,11 +472,15 @@ def learn(
         from jugglelib import figures as figs
 
         figs.save_learning_curve(
-            returns,
-            folder.out / "figures" / "learning_curve.png",
-            title=f"{config.algorithm}, seed {config.seed}",
+            returns, folder.learning_curve_file, title=f"{config.algorithm}, seed {config.seed}"
         )
     return LearnResult(folder.out, config, learner.mean, learner.cov, returns, catches, history)
+
+
+def learn_or_resume(config: LearnConfig, out: str | os.PathLike, **options: Any) -> LearnResult:
+    """:func:`learn` into ``out``, resuming the run there if the folder holds one (of the same settings:
+    one of other settings is refused); ``options`` as for :func:`learn`."""
+    return learn(config, out, resume=RunFolder(out).config_file.exists(), **options)
 
 
 def _named(policy: JugglingPolicy, name: str) -> JugglingPolicy:

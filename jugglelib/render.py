@@ -772,42 +772,26 @@ def episode_means(folder: str | os.PathLike, episodes: Sequence[int]) -> list[Ep
     """The mean policy and mean return of each chosen episode (1-based) of the run folder ``folder``.
 
     Episode 1's rollouts were drawn around the start policy's mean; episode k's (k > 1) around the mean
-    of the learner state saved after episode k - 1 (:class:`jugglelib.learning.RunFolder`).
+    of the learner state saved after episode k - 1 (:meth:`jugglelib.learning.RunFolder.sampling_mean`,
+    which counts from 0).
     """
-    from jugglelib import learners
     from jugglelib.learning import RunFolder
 
     run = RunFolder(folder)
-    config = run.read_config()
     done = run.completed_episodes()
     if done == 0:
         raise RenderInputError(f"{run.out} holds no finished episode")
     episodes = [integer(k, "episode", minimum=1, maximum=done, error=RenderInputError) for k in episodes]
     if not episodes:
         raise RenderInputError("choose at least one episode")
-    start = JugglingPolicy.load(_start_policy(config.policy, run.out))
+    start = run.start_policy()
     returns, _ = run.load_episodes(done)
     means = []
-    for k in episodes:
-        theta = (
-            start.mean
-            if k == 1
-            else learners.learner_class(config.algorithm).load(run.learner_file(k - 2)).mean
-        )
-        policy = start.from_vector(theta)
-        means.append(EpisodeMean(k, policy, float(returns[k - 1].mean())))
+    for episode in episodes:
+        k = episode - 1  # the run folder's numbering
+        policy = start.from_vector(run.sampling_mean(k))
+        means.append(EpisodeMean(episode, policy, float(returns[k].mean())))
     return means
-
-
-def _start_policy(path: str, folder: Path) -> Path:
-    """The run's start policy: its path as stored, else that relative path under a folder above the run."""
-    stored = Path(path)
-    if stored.is_absolute() or stored.exists():
-        return stored
-    for parent in folder.resolve().parents:
-        if (parent / stored).exists():
-            return parent / stored
-    raise RenderInputError(f"the run's start policy {path} is not found from here nor above {folder}")
 
 
 def learning_clips(

@@ -48,7 +48,7 @@ from jugglelib import figures, validate
 from jugglelib.executors import run_tasks
 from jugglelib.experiments import evaluate_policy
 from jugglelib.io import atomic_write_json, atomic_write_text, dumps_json
-from jugglelib.learning import LearnConfig, RunFolder, learn
+from jugglelib.learning import LearnConfig, RunFolder, learn_or_resume
 from jugglelib.pattern_search import SearchConfig, search
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim.catalogue import HELD_OUT, TRAINING, VARIANTS
@@ -109,21 +109,6 @@ class PolicyTask:
     reuse: str | None = None  # a run folder to read a finished learned seed from, when its config matches
 
 
-def _finished_run(out: str, config: LearnConfig) -> Path | None:
-    """The final policy of the run folder ``out`` when it holds all of ``config``'s episodes with the same
-    settings (the thread count aside), else None."""
-    folder = RunFolder(out)
-    final = folder.out / "final_policy.json"
-    if (
-        final.exists()
-        and folder.config_file.exists()
-        and folder.completed_episodes() == config.episodes
-        and folder.read_config().without_threads() == config.without_threads()
-    ):
-        return final
-    return None
-
-
 def make_policy(task: PolicyTask) -> dict[str, Any]:
     """Learn or search the task's policy (or reuse a finished one); returns its file and where it came from."""
     return _learned_policy(task) if task.learn is not None else _searched_policy(task)
@@ -135,11 +120,10 @@ def _learned_policy(task: PolicyTask) -> dict[str, Any]:
     started = time.perf_counter()
     config = dataclasses.replace(task.learn, nthread=1)
     for folder, source in ((task.reuse, f"reused {task.reuse}"), (task.out, "reused")):
-        final = None if folder is None else _finished_run(folder, config)
-        if final is not None:
-            return {"policy": str(final), "source": source, "seconds": 0.0}
-    learn(config, task.out, resume=RunFolder(task.out).config_file.exists(), figures=False)
-    final = RunFolder(task.out).out / "final_policy.json"
+        if folder is not None and RunFolder(folder).finished(config):
+            return {"policy": str(RunFolder(folder).final_policy_file), "source": source, "seconds": 0.0}
+    learn_or_resume(config, task.out, figures=False)
+    final = RunFolder(task.out).final_policy_file
     return {"policy": str(final), "source": "learned", "seconds": time.perf_counter() - started}
 
 

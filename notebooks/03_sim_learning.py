@@ -53,7 +53,7 @@ import numpy as np
 from IPython.display import Image, Markdown, Video, display
 
 from jugglelib import experiments, figures, render
-from jugglelib.learning import LearnConfig, learn
+from jugglelib.learning import LearnConfig, RunFolder, learn
 from jugglelib.notebook import choose, compare_runs, paper_vs_simulation
 from jugglelib.policy import JugglingPolicy
 
@@ -90,7 +90,9 @@ config = LearnConfig(policy=str(EXPERT), episodes=choose(20, 1), rollouts=25, ma
 run = learn(
     config,
     WORK / "learn",
-    on_episode=lambda k, r: print(f"episode {k + 1}: mean {r.mean():.2f} s, best {r.max():.2f} s"),
+    on_episode=lambda k, e: print(
+        f"episode {k + 1}: mean {e.returns.mean():.2f} s, best {e.returns.max():.2f} s"
+    ),
 )
 figures.learning_curve(run.returns, max_duration=config.max_duration, title="eREPS, seed 0 (this run)")
 
@@ -150,7 +152,7 @@ Video(str(learning_video.path), embed=True, width=640)
 # mean is that of the single episode above.
 
 # %%
-learned = JugglingPolicy.load(WORK / "learn" / "final_policy.json")
+learned = RunFolder(WORK / "learn").final_policy()
 cap = choose(120.0, 3.0)
 comparison = {
     name: experiments.evaluate_policy(policy, rollouts=choose(30, 3), max_duration=cap, seed=1)["durations"]

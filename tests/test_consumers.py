@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from jugglelib import cli, experiments, render
-from jugglelib.learning import LearnConfig, learn
+from jugglelib.learning import LearnConfig, RunFolder, learn
 from jugglelib.policy import JugglingPolicy
 from jugglelib.robot.backend import AbortSignal, policy_reference
 from jugglelib.robot.protocol import RolloutKey
@@ -82,7 +82,7 @@ def test_learning_screens_its_samples_on_the_runs_variant(expert, tmp_path):
         nthread=1,
     )
     learn(config, tmp_path / "stiff", figures=False)
-    with np.load(tmp_path / "stiff" / "episodes" / "episode_000.npz") as data:
+    with np.load(RunFolder(tmp_path / "stiff").episode_file(0)) as data:
         thetas, safe = data["thetas"], data["safe"]
     policies = [expert.from_vector(theta) for theta in thetas]
     assert all(check(p, raise_on_violation=False).ok for p in policies)  # only the dynamics decide here
@@ -98,7 +98,7 @@ def test_learning_screens_its_samples_on_the_runs_variant(expert, tmp_path):
 def test_a_studys_evaluation_runs_with_the_runs_settings(config, run):
     task = experiments.SeedTask(config, str(run), eval_rollouts=4, eval_max_duration=2.0)
     result = experiments.run_seed(task)
-    final = JugglingPolicy.load(run / "final_policy.json")
+    final = RunFolder(run).final_policy()
     explicit = experiments.evaluate_policy(
         final, rollouts=4, seed=config.seed, noise=NOISE, variant=VARIANT, max_duration=2.0, nthread=1
     )

@@ -1,5 +1,6 @@
 """The learning protocol: run folder, resume equals uninterrupted, unsafe samples, and the CLI's errors."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jugglelib.learning import ConfigError, LearnConfig, RunFolder, evaluate_thetas, learn
+from jugglelib.learning import ConfigError, LearnConfig, RunFolder, evaluate_thetas, learn, learn_or_resume
 from jugglelib.policy import JugglingPolicy
 
 ROOT = Path(__file__).parents[1]
@@ -26,15 +27,15 @@ def learner_state(out: Path, episode: int) -> dict:
 def test_run_folder_holds_config_rollouts_states_policy_and_figure(tmp_path):
     result = learn(SMALL, tmp_path / "run")
     run = tmp_path / "run"
-    assert json.loads((run / "config.json").read_text()) == SMALL.to_dict()
+    assert json.loads(RunFolder(run).config_file.read_text()) == SMALL.to_dict()
     for k in range(SMALL.episodes):
         with np.load(RunFolder(run).episode_file(k)) as data:
             assert data["thetas"].shape == (6, 21) and data["returns"].shape == (6,)
             assert np.all((data["returns"] >= 0) & (data["returns"] <= SMALL.max_duration))
-    final = JugglingPolicy.load(run / "final_policy.json")
+    final = RunFolder(run).final_policy()
     np.testing.assert_array_equal(final.mean, result.mean)
     np.testing.assert_array_equal(final.to_vector(), result.mean)
-    assert (run / "figures" / "learning_curve.png").stat().st_size > 1000
+    assert RunFolder(run).learning_curve_file.stat().st_size > 1000
     assert result.returns.shape == (3, 6)
 
 
@@ -53,6 +54,64 @@ def test_resume_after_interruption_equals_uninterrupted_run(tmp_path):
     np.testing.assert_array_equal(resumed.cov, whole.cov)
     np.testing.assert_array_equal(resumed.returns, whole.returns)
     assert learner_state(tmp_path / "part", 2) == learner_state(tmp_path / "whole", 2)
+
+
+def test_a_run_folder_keeps_its_start_policy_so_resume_works_from_anywhere(tmp_path, monkeypatch):
+    """The start policy is stored as the relative path it was given, and copied into the folder: resuming
+    from another working folder (where that path leads nowhere) ends as the uninterrupted run."""
+    monkeypatch.chdir(ROOT)
+    config = LearnConfig(
+        policy="data/policies/expert.json", episodes=2, rollouts=6, max_duration=2.0, seed=4, nthread=1
+    )
+    whole = learn(config, tmp_path / "whole", figures=False)
+
+    def interrupt(k, evaluation):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        learn(config, tmp_path / "part", on_episode=interrupt, figures=False)
+    monkeypatch.chdir(tmp_path)
+    assert not Path(config.policy).exists()
+    folder = RunFolder(tmp_path / "part")
+    copy, original = folder.start_policy(), JugglingPolicy.load(ROOT / config.policy)
+    for name in ("to_full_vector", "mean", "cov"):
+        a, b = getattr(copy, name), getattr(original, name)
+        np.testing.assert_array_equal(a() if callable(a) else a, b() if callable(b) else b)
+    resumed = learn(config, folder.out, resume=True, figures=False)
+    np.testing.assert_array_equal(resumed.mean, whole.mean)
+    np.testing.assert_array_equal(resumed.returns, whole.returns)
+
+
+def test_learn_or_resume_and_the_finished_check(tmp_path):
+    folder = RunFolder(tmp_path / "run")
+    assert not folder.finished(SMALL)
+
+    def interrupt_after_second(k, evaluation):
+        if k == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        learn_or_resume(SMALL, folder.out, on_episode=interrupt_after_second, figures=False)
+    assert folder.completed_episodes() == 2 and not folder.finished(SMALL)
+    result = learn_or_resume(SMALL, folder.out, figures=False)  # resumes
+    assert folder.finished(SMALL) and folder.finished(dataclasses.replace(SMALL, nthread=2))
+    assert not folder.finished(dataclasses.replace(SMALL, epsilon=1.0))
+    np.testing.assert_array_equal(folder.final_policy().mean, result.mean)
+    with pytest.raises(ConfigError, match="differs"):
+        learn_or_resume(dataclasses.replace(SMALL, epsilon=1.0), folder.out, figures=False)
+
+
+def test_episodes_count_from_0_in_the_folder_and_the_sampling_mean_is_the_one_before(tmp_path):
+    """Episode k's rollouts were drawn from the start's Gaussian (k = 0) or the learner's after episode
+    k - 1: the mean of its samples' Gaussian is what RunFolder.sampling_mean(k) returns."""
+    learn(SMALL, tmp_path / "run", figures=False)
+    folder = RunFolder(tmp_path / "run")
+    start = JugglingPolicy.load(SMALL.policy)
+    np.testing.assert_array_equal(folder.sampling_mean(0), start.mean)
+    for k in (1, 2):
+        state = learner_state(folder.out, k - 1)
+        np.testing.assert_array_equal(folder.sampling_mean(k), np.array(state["mean"]))
+    assert folder.episode_file(0).name == "episode_000.npz" and folder.completed_episodes() == SMALL.episodes
 
 
 @pytest.mark.slow
@@ -96,8 +155,8 @@ def test_killed_cli_run_resumes_to_the_same_result(tmp_path):
         capture_output=True,
     )
     assert learner_state(run, 19) == learner_state(tmp_path / "whole", 19)
-    a = JugglingPolicy.load(run / "final_policy.json")
-    b = JugglingPolicy.load(tmp_path / "whole" / "final_policy.json")
+    a = RunFolder(run).final_policy()
+    b = RunFolder(tmp_path / "whole").final_policy()
     np.testing.assert_array_equal(a.cov, b.cov)
 
 

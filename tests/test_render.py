@@ -33,7 +33,7 @@ from jugglelib.sim.model import BALL_NAMES, load_model, scene_qpos
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERT_FILE = ROOT / "data" / "policies" / "expert.json"
-LEARNED_FILE = ROOT / "data" / "results" / "learn" / "final_policy.json"
+LEARNED_FILE = RunFolder(ROOT / "data" / "results" / "learn").final_policy_file
 EXPERT = JugglingPolicy.load(EXPERT_FILE)
 LEARNED = JugglingPolicy.load(LEARNED_FILE)
 BALL_RADIUS = 0.0375  # m, scene.xml

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_viz import no_leaks  # noqa: F401  (the leak guard fixture)
 
+from jugglelib import learning, sim, tuning, viz
 from jugglelib import policy as pol
-from jugglelib import sim, tuning, viz
 from jugglelib.policy import FULL_PARAMETER_NAMES, MIRROR, JugglingPolicy
 from jugglelib.safety import check
 from jugglelib.sim import feasibility
@@ -516,14 +516,14 @@ def test_improve_can_be_cancelled_and_then_loads_nothing(improving, monkeypatch)
 def test_the_sliders_stay_responsive_while_improve_runs(improving, monkeypatch):
     panel = improving
     inside, edited = threading.Event(), threading.Event()
-    real = imp.run_episode
+    real = learning.run_episode  # Improve runs learning.learn, which calls it once per episode
 
     def waiting(*args):  # the worker is in its episode until the main thread edited
         inside.set()
         assert edited.wait(60), "the edit did not complete while Improve ran"
         return real(*args)
 
-    monkeypatch.setattr(imp, "run_episode", waiting)
+    monkeypatch.setattr(learning, "run_episode", waiting)
     improver = panel.improve()
     assert inside.wait(60)
     panel.slider("throw_1", "shoulder_pitch").value = 1.11  # the kernel's thread, while Improve works

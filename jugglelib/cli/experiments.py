@@ -191,7 +191,8 @@ def _learn(args: argparse.Namespace) -> int:
     with _progress(config.episodes, "learn", not args.no_progress) as bar:
         bar.update(done)
 
-        def on_episode(k: int, returns) -> None:
+        def on_episode(k: int, evaluation) -> None:
+            returns = evaluation.returns
             bar.set_postfix(episode=k + 1, mean=f"{returns.mean():.2f}s", best=f"{returns.max():.2f}s")
             bar.update(1)
 
@@ -201,7 +202,7 @@ def _learn(args: argparse.Namespace) -> int:
         "config": config.to_dict(),
         "episode_mean_return": result.returns.mean(axis=1).tolist(),
         "episode_best_return": result.returns.max(axis=1).tolist(),
-        "final_policy": str(result.out / "final_policy.json"),
+        "final_policy": str(RunFolder(result.out).final_policy_file),
     }
     _write_json(args, report)
     print(f"run folder: {result.out}")

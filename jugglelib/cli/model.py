@@ -22,11 +22,12 @@ def _launcher(args: argparse.Namespace) -> int:
 
 
 def _flights(args: argparse.Namespace) -> int:
+    from jugglelib.learning import RunFolder
     from jugglelib.sim.flight import ROOM_AIR, FlightModel, agreement_table
 
     paths = args.policies or [
         *sorted(Path("data/policies").glob("*.json")),
-        Path("data/results/learn/final_policy.json"),
+        RunFolder("data/results/learn").final_policy_file,
     ]
     model = FlightModel(ride=not args.no_ride)
     print(

@@ -32,10 +32,12 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _source(text: str) -> Path:
+    from jugglelib.learning import RunFolder
+
     path = Path(text)
-    if not (path.is_file() or (path / "config.json").is_file()):
+    if not (path.is_file() or RunFolder(path).config_file.is_file()):
         raise argparse.ArgumentTypeError(
-            f"{text} is neither a policy file nor a learning run folder (a folder with config.json)"
+            f"{text} is neither a policy file nor a learning run folder (a folder with {RunFolder.CONFIG})"
         )
     return path
 

@@ -1,9 +1,8 @@
 """Improve: a budgeted search from the panel's current pattern, in a background thread, cancellable.
 
 The search is the paper's learner, episodic REPS with the reverse-KL bounded M-step (:mod:`jugglelib.ereps`),
-run exactly as :func:`jugglelib.learning.learn` runs it (:func:`jugglelib.learning.make_learner`,
-:func:`~jugglelib.learning.run_episode`): by default 20 episodes of 25 noisy rollouts, the learner's budget
-of 500. It starts at the current pattern with the pattern's Gaussian covariance (the exploration width of
+run by :func:`jugglelib.learning.learn` itself, into a temporary run folder that is removed at the end: by
+default 20 episodes of 25 noisy rollouts, the learner's budget of 500. It starts at the current pattern with the pattern's Gaussian covariance (the exploration width of
 the loaded policy), or, for a pattern without one, the expert's width (0.007 rad on positions and 0.007 s on
 durations, chosen by the 60-seed study in ``data/results/exploration_width/``).
 
@@ -26,13 +25,15 @@ stops it at the end of the running episode.
 from __future__ import annotations
 
 import os
+import tempfile
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from jugglelib.learning import LearnConfig, make_learner, run_episode
+from jugglelib.learning import LearnConfig, learn
 from jugglelib.policy import N_PARAMETERS, JugglingPolicy, PolicyError
 from jugglelib.validate import InputError
 
@@ -45,6 +46,10 @@ DEFAULT_WIDTH = 0.007
 
 class ImproveError(InputError):
     """Improve cannot start from this pattern (the message says why)."""
+
+
+class _Cancelled(Exception):
+    """Raised from the episode callback to stop :func:`jugglelib.learning.learn` when Improve is cancelled."""
 
 
 def improve_config(**settings) -> LearnConfig:
@@ -71,7 +76,8 @@ class Improver:
 
     ``on_progress(progress)`` is called from the worker thread after every episode and at the end;
     ``on_done(improver)`` once at the end. :attr:`result` is the learner's final mean as a policy (with its
-    Gaussian) when the run finished, None when it was cancelled or failed. Nothing is written to disk.
+    Gaussian) when the run finished, None when it was cancelled or failed. Nothing is kept on disk (the
+    run folder of :func:`jugglelib.learning.learn` is a temporary one).
     """
 
     def __init__(
@@ -122,27 +128,30 @@ class Improver:
     def _run(self) -> None:
         _lower_priority()
         config, start = self.config, self.start
-        learner = make_learner(config, start)
         best, rollouts, state, message = 0.0, 0, "done", ""
+
+        def on_episode(k: int, evaluation) -> None:
+            nonlocal best, rollouts
+            returns = evaluation.returns  # the config's objective (by default the juggling duration, s)
+            rollouts += int(evaluation.safe.sum())
+            best = max(best, float(returns.max()))
+            self._report(
+                ImproveProgress(k + 1, config.episodes, best, float(returns.mean()), rollouts, "running")
+            )
+            if self._cancel.is_set():
+                raise _Cancelled
+
         try:
-            for k in range(config.episodes):
-                if self._cancel.is_set():
-                    state = "cancelled"
-                    break
-                thetas, evaluation = run_episode(learner, start, config, k)
-                returns = evaluation.returns  # the config's objective (by default the juggling duration, s)
-                rollouts += int(evaluation.safe.sum())
-                learner.tell(thetas, returns)
-                best = max(best, float(returns.max()))
-                self._report(
-                    ImproveProgress(k + 1, config.episodes, best, float(returns.mean()), rollouts, "running")
+            if self._cancel.is_set():
+                raise _Cancelled
+            with tempfile.TemporaryDirectory(prefix="jugglelib-improve-") as folder:
+                result = learn(
+                    config, Path(folder) / "run", on_episode=on_episode, figures=False, start=start
                 )
-            else:
-                if self._cancel.is_set():  # cancelled during the last episode: nothing to load either
-                    state = "cancelled"
-                    return
-                mean = np.asarray(learner.mean)
-                self.result = start.from_vector(mean).with_gaussian(mean, learner.cov)
+            mean = np.asarray(result.mean)
+            self.result = start.from_vector(mean).with_gaussian(mean, result.cov)
+        except _Cancelled:  # nothing to load
+            state = "cancelled"
         except Exception as exc:  # the panel shows it; the traceback stays with the thread's exception
             state, message = "failed", f"{type(exc).__name__}: {exc}"
             raise
