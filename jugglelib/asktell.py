@@ -282,9 +282,16 @@ class GaussianLearner(AskTellLearner):
 class EREPS(GaussianLearner):
     """eREPS with the reverse-KL constrained M-step (the paper's learner), pycma-like.
 
-    >>> learner = EREPS(mean, cov, epsilon=2.0, seed=1)        # doctest: +SKIP
-    >>> thetas = learner.ask(25)                                 # doctest: +SKIP
-    >>> learner.tell(thetas, returns)  # returns in seconds, maximised   # doctest: +SKIP
+    >>> import numpy as np
+    >>> learner = EREPS(np.zeros(2), np.eye(2), epsilon=2.0, seed=1)
+    >>> thetas = learner.ask(25)
+    >>> thetas.shape
+    (25, 2)
+    >>> step = learner.tell(thetas, -np.sum((thetas - 1.0) ** 2, axis=1))  # returns, maximised
+    >>> bool(step.kl <= 2.0 + 1e-9)  # the step stays within the KL bound
+    True
+    >>> bool(np.all(learner.mean > 0.0))  # towards the optimum at (1, 1)
+    True
 
     Each ``tell`` applies :func:`update`: KL(weights || uniform) = epsilon for the weights and
     KL(pi_k || pi_{k+1}) <= epsilon for the new Gaussian.

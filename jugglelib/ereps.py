@@ -401,6 +401,15 @@ def solve_eta(returns: Any, epsilon: float) -> EtaSolution:
     subnormal number with few significant bits, and the KL is met to about 1e-9). When no minimiser exists
     (:math:`\log(N/k) \le \epsilon` with ``k`` samples tied at the best return, e.g. all returns equal),
     returns the :math:`\eta \to 0^+` limit: ``eta = 0``, weights uniform over the ``k`` tied samples.
+
+    >>> solution = solve_eta([1.0, 2.0, 3.0, 4.0, 10.0], epsilon=0.5)
+    >>> round(kl_to_uniform(solution.weights), 9)  # the bound is met
+    0.5
+    >>> int(solution.weights.argmax())  # the best rollout weighs most
+    4
+    >>> tied = solve_eta([10.0, 10.0, 10.0, 1.0], epsilon=2.0)  # log(4/3) <= 2: no minimiser
+    >>> float(tied.eta), tied.weights.round(3).tolist()
+    (0.0, [0.333, 0.333, 0.333, 0.0])
     """
     return _solve_eta(_returns(returns), _epsilon(epsilon))
 

@@ -349,7 +349,7 @@ def results_table(results: str | os.PathLike) -> str:
     """Markdown table of the paper's claims next to the figures in ``results`` (missing studies are marked)."""
     results = Path(results)
     rows = []
-    run = _load(results / "learn" / "summary.json")
+    run = _load(RunFolder(results / "learn").summary_file)
     if run is not None:
         means = run["mean_return"]
         first_full = next(

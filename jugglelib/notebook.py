@@ -109,12 +109,17 @@ class RunComparison:
 
 def compare_runs(run_a: str | os.PathLike, run_b: str | os.PathLike) -> RunComparison:
     """Compare the episodes two run folders have in common (thetas and returns, byte for byte)."""
-    paths = [sorted((Path(run) / "episodes").glob("episode_*.npz")) for run in (run_a, run_b)]
-    count = min(len(p) for p in paths)
+    from jugglelib.learning import RunFolder  # the run folder's files (a function-level import: the
+    # notebooks that need no simulation import this module without MuJoCo)
+
+    folders = (RunFolder(run_a), RunFolder(run_b))
+    done = [folder.completed_episodes() for folder in folders]
+    count = min(done)
     if count == 0:
-        raise ValueError(f"no episodes to compare: {run_a} has {len(paths[0])}, {run_b} has {len(paths[1])}")
+        raise ValueError(f"no episodes to compare: {run_a} has {done[0]}, {run_b} has {done[1]}")
     identical, difference, means = [], [], ([], [])
-    for path_a, path_b in zip(paths[0][:count], paths[1][:count], strict=True):
+    for k in range(count):
+        path_a, path_b = (folder.episode_file(k) for folder in folders)
         with np.load(path_a) as a, np.load(path_b) as b:
             if a["returns"].shape != b["returns"].shape:
                 raise ValueError(
@@ -189,10 +194,12 @@ def _batch_rows(batch: dict) -> tuple[str, str]:
 def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLike) -> str:
     """Markdown table: each comparable figure of the paper, the committed simulation's, and what to read
     into the pair. ``results`` is ``data/results``, ``hand_tuned`` the hand-tuned policy file."""
+    from jugglelib.learning import RunFolder  # function-level, as in compare_runs
+
     results = Path(results)
-    learn = results / "learn"
-    config = _json(learn / "config.json")
-    episodes = sorted((learn / "episodes").glob("episode_*.npz"))
+    learn = RunFolder(results / "learn")
+    config = _json(learn.config_file)
+    episodes = [learn.episode_file(k) for k in range(learn.completed_episodes())]
     with np.load(episodes[-1]) as last:
         capped = int(np.sum(last["returns"] >= config["max_duration"]))
         count = int(last["returns"].shape[0])

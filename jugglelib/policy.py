@@ -155,7 +155,13 @@ _REDUCED_PICK = np.array([int(np.flatnonzero(_REDUCED_SOURCE == k)[0]) for k in 
 
 
 def expand(theta) -> np.ndarray:
-    """Full vector (64,) of a reduced vector (21,): ``full = E @ theta`` applied by index (exact)."""
+    """Full vector (64,) of a reduced vector (21,): ``full = E @ theta`` applied by index (exact).
+
+    >>> theta = demo_pattern().to_vector(strict=False)
+    >>> full = expand(theta)
+    >>> full.shape, bool((reduce(full) == theta).all())
+    ((64,), True)
+    """
     theta = _as_vector(theta, N_PARAMETERS, "theta")
     full = np.zeros(N_FULL_PARAMETERS)
     opened = _REDUCED_SOURCE >= 0

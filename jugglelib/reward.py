@@ -49,6 +49,11 @@ def juggling_duration(heights, dt: float) -> np.ndarray:
 
     ``heights`` (..., n_steps, n_balls) are the ball heights at t_k = k dt, k = 0..n_steps-1; the return is
     capped at n_steps * dt, the episode length.
+
+    >>> import numpy as np
+    >>> heights = np.array([[1.2, 2.0], [1.0, 1.5], [0.59, 1.1], [1.0, 1.0]])  # ball 1 below 0.6 m at k = 2
+    >>> float(juggling_duration(heights, dt=0.002))  # two leading steps of reward 1
+    0.004
     """
     return first_failure(heights) * float(dt)
 

@@ -312,6 +312,16 @@ def check(
 
     Returns a :class:`SafetyReport`; when a limit is broken and ``raise_on_violation`` is true, raises
     :class:`UnsafeTrajectoryError` naming joint, segment, quantity, value, limit and time instead.
+
+    >>> from jugglelib.policy import demo_pattern
+    >>> check(demo_pattern()).ok
+    True
+    >>> import dataclasses, numpy as np
+    >>> slow = dataclasses.replace(Limits.default(), velocity=np.full(4, 0.5))  # 0.5 rad/s on every joint
+    >>> check(demo_pattern(), slow)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    jugglelib.safety.UnsafeTrajectoryError: ...velocity...
     """
     if not isinstance(policy, JugglingPolicy):
         raise TypeError(f"policy must be a JugglingPolicy, got {type(policy).__name__}")

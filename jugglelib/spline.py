@@ -28,6 +28,11 @@ def hermite_coefficients(q0, qd0, q1, qd1, duration) -> np.ndarray:
     """Coefficients (a0, a1, a2, a3) of the cubic from (q0, qd0) to (q1, qd1) in ``duration`` seconds.
 
     Inputs broadcast together; the result has the broadcast shape with a trailing axis of 4.
+
+    >>> c = hermite_coefficients(0.0, 0.0, 1.0, 0.0, 0.5)  # from rest at 0 to rest at 1 rad in 0.5 s
+    >>> q, qd, _ = evaluate(c, [0.0, 0.25, 0.5])
+    >>> q.tolist(), qd.tolist()  # the ends are met; halfway, half the way at the peak speed 1.5 / 0.5
+    ([0.0, 0.5, 1.0], [0.0, 3.0, 0.0])
     """
     q0, qd0, q1, qd1, t = np.broadcast_arrays(
         *(np.asarray(x, dtype=float) for x in (q0, qd0, q1, qd1, duration))

@@ -50,13 +50,14 @@ from scipy import stats
 
 from jugglelib import derivation, ereps, ereps_generic
 from jugglelib.asktell import EREPS
+from jugglelib.learning import RunFolder
 from jugglelib.notebook import Checks, choose
 from jugglelib.policy import JugglingPolicy
 
 ROOT = Path.cwd().parent if Path.cwd().name == "notebooks" else Path.cwd()
-RUN = ROOT / "data" / "results" / "learn"  # the committed learning run of seed 0
+RUN = RunFolder(ROOT / "data" / "results" / "learn")  # the committed learning run of seed 0
 expert = JugglingPolicy.load(ROOT / "data" / "policies" / "expert.json")
-episode_1 = np.load(RUN / "episodes" / "episode_000.npz")
+episode_1 = np.load(RUN.episode_file(0))
 checks = Checks()
 
 # %% [markdown]
@@ -106,7 +107,7 @@ for name, constrained in (("plain weighted fit", False), ("bounded fit (eREPS)",
         f"std shrinks to {shrink:.3f} of the old one in its narrowest direction"
     )
 for episode in (1, 20):  # the effective sample size against its bound N exp(-KL(w || u))
-    returns_of_episode = np.load(RUN / "episodes" / f"episode_{episode - 1:03d}.npz")["returns"]
+    returns_of_episode = np.load(RUN.episode_file(episode - 1))["returns"]
     weights_of_episode = ereps.solve_eta(returns_of_episode, 2.0)
     print(
         f"episode {episode:2d}: {int(np.sum(returns_of_episode >= 10.0)):2d} rollouts at the 10 s cap, "
@@ -115,8 +116,7 @@ for episode in (1, 20):  # the effective sample size against its bound N exp(-KL
         f"{25 * math.exp(-weights_of_episode.kl):.2f} (N exp(-eps) = {25 * math.exp(-2.0):.2f})"
     )
 first_nine = [  # the episodes before four rollouts reach the cap: the bound of step 1 is active in all
-    ereps.solve_eta(np.load(RUN / "episodes" / f"episode_{k:03d}.npz")["returns"], 2.0).weights
-    for k in range(9)
+    ereps.solve_eta(np.load(RUN.episode_file(k))["returns"], 2.0).weights for k in range(9)
 ]
 print("episodes 1-9: effective sample size", [round(ereps.effective_sample_size(w), 2) for w in first_nine])
 print("              largest weight        ", [round(float(w.max()), 2) for w in first_nine])
@@ -1141,11 +1141,11 @@ plt.show()
 # update from the committed files.
 
 # %%
-history = [EREPS.load(RUN / "learner" / f"episode_{k:03d}.json") for k in range(20)]
+history = [EREPS.load(RUN.learner_file(k)) for k in range(20)]
 at_cap, eta_star, xi_star, ess = [], [], [], []
 for k, learner in enumerate(history):
     record = learner.history[-1]
-    rollouts = np.load(RUN / "episodes" / f"episode_{k:03d}.npz")
+    rollouts = np.load(RUN.episode_file(k))
     at_cap.append(int(np.sum(rollouts["returns"] >= 10.0)))
     eta_star.append(record["eta"])
     xi_star.append(record["xi"])
@@ -1159,7 +1159,7 @@ checks(
     f"eta* = 0 from episode {1 + next(i for i, e in enumerate(eta_star) if e == 0.0)} on",
 )
 k = next(i for i, e in enumerate(eta_star) if e == 0.0)  # the first such episode
-rollouts = np.load(RUN / "episodes" / f"episode_{k:03d}.npz")
+rollouts = np.load(RUN.episode_file(k))
 previous = history[k - 1]
 redone = ereps.update(
     rollouts["thetas"], rollouts["returns"], previous.mean, None, 2.0, cov_chol=previous.chol

@@ -221,7 +221,7 @@ display(Markdown(experiments.results_table(RESULTS)))
 
 # %%
 for png in (
-    RESULTS / "learn" / "figures" / "learning_curve.png",
+    RunFolder(RESULTS / "learn").learning_curve_file,
     RESULTS / "evaluation" / "evaluation.png",
     RESULTS / "batch_size" / "batch_size.png",
     RESULTS / "exploration_width" / "sigma_0.007_seeds_60-119" / "batch_size.png",
@@ -332,7 +332,7 @@ short = LearnConfig(
 loud = NoiseModel(release_position_sigma=0.02, release_time_sigma=0.01)
 loud_run = learn(dataclasses.replace(short, noise=loud), SETTINGS_WORK / "loud_noise", figures=False)
 print("episode mean return (s):", [round(float(r.mean()), 2) for r in loud_run.returns])
-print("recorded:", json.loads((SETTINGS_WORK / "loud_noise" / "config.json").read_text())["noise"])
+print("recorded:", json.loads(RunFolder(SETTINGS_WORK / "loud_noise").config_file.read_text())["noise"])
 
 # %% [markdown]
 # **A custom objective.** The return of a rollout is its number of catches (`jugglelib.objective.Catches`);
@@ -343,4 +343,4 @@ print("recorded:", json.loads((SETTINGS_WORK / "loud_noise" / "config.json").rea
 catch_run = learn(dataclasses.replace(short, objective=Catches()), SETTINGS_WORK / "catches", figures=False)
 print("episode mean catches:", [round(float(r.mean()), 1) for r in catch_run.returns])
 assert (catch_run.returns == catch_run.catches).all()
-print("recorded:", json.loads((SETTINGS_WORK / "catches" / "config.json").read_text())["objective"])
+print("recorded:", json.loads(RunFolder(SETTINGS_WORK / "catches").config_file.read_text())["objective"])

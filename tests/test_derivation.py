@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 from scipy import special, stats
 
 from jugglelib import derivation, ereps, ereps_generic, spline
+from jugglelib.io import atomic_write_json, atomic_write_npz
+from jugglelib.learning import RunFolder
 from jugglelib.notebook import Checks, compare_runs, paper_vs_simulation, wilson_interval
 
 finite = st.floats(-5.0, 5.0, allow_nan=False)
@@ -324,11 +326,11 @@ def test_wilson_interval_contains_the_rate_and_narrows_with_trials():
 
 
 def write_run(folder, returns_by_episode):
-    (folder / "episodes").mkdir(parents=True)
+    """A run folder's completed episodes: each episode's rollouts and a learner state after it."""
+    run = RunFolder(folder)
     for k, returns in enumerate(returns_by_episode):
-        np.savez(
-            folder / "episodes" / f"episode_{k:03d}.npz", thetas=np.zeros((len(returns), 2)), returns=returns
-        )
+        atomic_write_npz(run.episode_file(k), thetas=np.zeros((len(returns), 2)), returns=returns)
+        atomic_write_json(run.learner_file(k), {})
 
 
 def test_compare_runs_finds_the_first_differing_episode(tmp_path):

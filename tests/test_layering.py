@@ -34,7 +34,6 @@ LAYERS: list[tuple[str, int]] = [
             "asktell",
             "baselines",
             "learners",
-            "notebook",
             "derivation",
         )
     ),
