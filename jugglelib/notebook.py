@@ -5,6 +5,8 @@ long cells are shortened. The single switch is the environment variable ``JUGGLE
 notebook reads it through :func:`running_as_test`, never directly.
 
 * :func:`running_as_test`, :func:`choose`: the two modes;
+* :func:`repository_root`: the checkout a notebook runs in (its data, policies and results), wherever the
+  kernel was started;
 * :class:`Checks`: the numerical checks of a notebook, recorded as they run and asserted at its end;
 * :func:`wilson_interval`: a confidence interval for a success rate (notebook 03's seed studies);
 * :func:`compare_runs`: two learning-run folders compared episode by episode, byte for byte;
@@ -36,6 +38,20 @@ def running_as_test() -> bool:
 def choose(full, quick):
     """Return ``quick`` in test mode and ``full`` otherwise (e.g. ``n_episodes = choose(20, 2)``)."""
     return quick if running_as_test() else full
+
+
+def repository_root(start: str | os.PathLike | None = None) -> Path:
+    """The jugglelib checkout at or above ``start`` (default: the working folder): the nearest folder
+    holding both ``jugglelib/`` and ``notebooks/``. A notebook runs in ``notebooks/`` (JupyterLab, the test
+    suite) or at the root (``jupytext --execute`` from there); this finds the root from either.
+    """
+    here = Path.cwd() if start is None else Path(start)
+    for folder in (here.resolve(), *here.resolve().parents):
+        if (folder / "jugglelib").is_dir() and (folder / "notebooks").is_dir():
+            return folder
+    raise FileNotFoundError(
+        f"{here} is not inside a jugglelib checkout (no folder above holds jugglelib/ and notebooks/)"
+    )
 
 
 @dataclass

@@ -68,17 +68,16 @@
 
 # %%
 # %matplotlib inline
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from jugglelib import derivation, spline
-from jugglelib.notebook import choose
+from jugglelib.notebook import choose, repository_root
 from jugglelib.policy import JugglingPolicy
 from jugglelib.tuning import TuningPanel
 
-POLICIES = Path.cwd().parent / "data" / "policies"
+POLICIES = repository_root() / "data" / "policies"
 
 # %% [markdown]
 # The panel starts from the rudimentary expert initialisation (`expert.json`): the public pattern of the

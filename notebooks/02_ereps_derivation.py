@@ -42,7 +42,6 @@
 # %%
 # %matplotlib inline
 import math
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -51,10 +50,10 @@ from scipy import stats
 from jugglelib import derivation, ereps, ereps_generic
 from jugglelib.asktell import EREPS
 from jugglelib.learning import RunFolder
-from jugglelib.notebook import Checks, choose
+from jugglelib.notebook import Checks, choose, repository_root
 from jugglelib.policy import JugglingPolicy
 
-ROOT = Path.cwd().parent if Path.cwd().name == "notebooks" else Path.cwd()
+ROOT = repository_root()
 RUN = RunFolder(ROOT / "data" / "results" / "learn")  # the committed learning run of seed 0
 expert = JugglingPolicy.load(ROOT / "data" / "policies" / "expert.json")
 episode_1 = np.load(RUN.episode_file(0))

@@ -54,10 +54,10 @@ from IPython.display import Image, Markdown, Video, display
 
 from jugglelib import experiments, figures, render
 from jugglelib.learning import LearnConfig, RunFolder, learn
-from jugglelib.notebook import choose, compare_runs, paper_vs_simulation
+from jugglelib.notebook import choose, compare_runs, paper_vs_simulation, repository_root
 from jugglelib.policy import JugglingPolicy
 
-ROOT = Path.cwd().parent if Path.cwd().name == "notebooks" else Path.cwd()
+ROOT = repository_root()
 EXPERT = ROOT / "data" / "policies" / "expert.json"
 HAND_TUNED = ROOT / "data" / "policies" / "hand_tuned.json"
 RESULTS = ROOT / "data" / "results"

@@ -56,7 +56,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from jugglelib import viz
-from jugglelib.notebook import choose, running_as_test
+from jugglelib.notebook import choose, repository_root, running_as_test
 from jugglelib.policy import JugglingPolicy
 from jugglelib.robot import RobotClient
 from jugglelib.robot.local import LocalServer
@@ -65,7 +65,8 @@ from jugglelib.tracking.client import NatNetClient
 from jugglelib.tracking.live import RolloutBalls
 from jugglelib.wam import JOINT_NAMES
 
-POLICY_FILE = Path.cwd().parent / "data" / "policies" / "expert.json"
+ROOT = repository_root()
+POLICY_FILE = ROOT / "data" / "policies" / "expert.json"
 SEED = 1  # the learner's random generator: a session is reproducible from it
 N_EPISODES, N_ROLLOUTS = choose(20, 1), choose(25, 3)
 ROLLOUT_DURATION = choose(10.0, 1.0)  # s: the paper stops a rollout after 10 s of juggling
@@ -82,8 +83,8 @@ if running_as_test():
 else:
     local = None
     ENDPOINT = "tcp://127.0.0.1:5555"  # the robot server (its --bind)
-    KEYS = Path.cwd().parent / "robot-keys"  # from `python -m jugglelib keys init robot-keys`
-    SESSION_FOLDER = Path.cwd().parent / "data" / "sessions" / "robot-session-1"
+    KEYS = ROOT / "robot-keys"  # from `python -m jugglelib keys init robot-keys`
+    SESSION_FOLDER = ROOT / "data" / "sessions" / "robot-session-1"
     MOTIVE, MOTIVE_COMMAND_PORT = "127.0.0.1", 1510  # Motive's address and command port (or the twin's)
 
 # %% [markdown]

@@ -1,8 +1,6 @@
 """Shortened versions of every experiment subcommand, executor independence, and the results table."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -125,12 +123,6 @@ def test_results_table_summarises_endurance_over_seeds(tmp_path):
     assert "learned (ereps, seed 2): 0 of 2 tries reach 33 min (longest 1.5 min, 180 catches)" in row
 
 
-def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "jugglelib", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
-    )
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "args",
@@ -167,10 +159,10 @@ def cli(*args):
     ],
     ids=["evaluate", "endurance", "sweep", "ablation"],
 )
-def test_every_subcommand_runs_shortened_and_writes_json(tmp_path, args):
+def test_every_subcommand_runs_shortened_and_writes_json(tmp_path, args, run_cli):
     if args[0] in {"sweep", "ablation"}:
         args = [*args, "--out", str(tmp_path / "out")]
-    result = cli(*args, "--json", str(tmp_path / "r.json"))
+    result = run_cli(*args, "--json", str(tmp_path / "r.json"))
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "r.json").read_text())
     assert report
@@ -179,10 +171,10 @@ def test_every_subcommand_runs_shortened_and_writes_json(tmp_path, args):
         assert len(only["durations"]) == len(only["catches"]) == 2
 
 
-def test_report_fills_the_readme_section(tmp_path):
+def test_report_fills_the_readme_section(tmp_path, run_cli):
     readme = tmp_path / "README.md"
     readme.write_text("intro\n<!-- results:start -->\nold\n<!-- results:end -->\nend\n")
-    result = cli("report", "--results", str(tmp_path / "none"), "--readme", str(readme))
+    result = run_cli("report", "--results", str(tmp_path / "none"), "--readme", str(readme))
     assert result.returncode == 0, result.stderr
     text = readme.read_text()
     assert text.startswith("intro\n<!-- results:start -->\n| claim |") and text.endswith(

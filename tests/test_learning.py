@@ -207,12 +207,6 @@ def test_bad_settings_are_refused(changes, match):
         LearnConfig.from_dict(SMALL.to_dict() | changes)
 
 
-def cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "jugglelib", *args], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
-
-
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -227,15 +221,15 @@ def cli(*args):
         ),
     ],
 )
-def test_cli_bad_arguments_give_a_message_and_nonzero_exit_not_a_traceback(args, message):
-    result = cli(*args)
+def test_cli_bad_arguments_give_a_message_and_nonzero_exit_not_a_traceback(args, message, run_cli):
+    result = run_cli(*args)
     assert result.returncode != 0
     assert message in result.stderr
     assert "Traceback" not in result.stderr
 
 
-def test_cli_learn_writes_json(tmp_path):
-    result = cli(
+def test_cli_learn_writes_json(tmp_path, run_cli):
+    result = run_cli(
         "learn",
         "--episodes",
         "2",

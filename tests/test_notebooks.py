@@ -153,3 +153,17 @@ def test_test_mode_is_read_through_one_helper(monkeypatch):
     for path in NOTEBOOKS:
         code = "\n".join(c.source for c in jupytext.read(path).cells if c.cell_type == "code")
         assert "environ" not in code and "getenv" not in code, f"{path.name} reads the environment directly"
+
+
+def test_the_repository_root_is_found_through_one_helper(tmp_path):
+    """From notebooks/ (JupyterLab, this suite) or the root, one helper finds the checkout; no notebook
+    builds the path from the working folder itself."""
+    from jugglelib.notebook import repository_root
+
+    root = Path(__file__).parents[1]
+    assert repository_root(root / "notebooks") == root.resolve() == repository_root(root)
+    with pytest.raises(FileNotFoundError, match="not inside a jugglelib checkout"):
+        repository_root(tmp_path)
+    for path in NOTEBOOKS:
+        code = "\n".join(c.source for c in jupytext.read(path).cells if c.cell_type == "code")
+        assert "Path.cwd()" not in code and "repository_root()" in code, path.name

@@ -21,7 +21,7 @@ stroke's ``start -> stroke_1`` throws ball 1, ``stroke_2 -> stroke_3`` ball 2; t
 begins, two segments of each ball's pattern later (:func:`throw_schedule`).
 
 Three parts of the model (checked against the simulation by :func:`agreement`; the table, from
-``python -m jugglelib.sim.flight``, is in the README):
+``python -m jugglelib flights``, is in the README):
 
 1. **The funnel's path is the tracked one, not the reference.** The paper's PD gains let the funnel lag
    the reference in the 0.1 s throws, so the reference's ball-seat kinematics would release the ball at
@@ -38,7 +38,7 @@ Three parts of the model (checked against the simulation by :func:`agreement`; t
    axis falls below what gravity gives a free ball"; the cone adds that a tilting funnel sheds the ball
    earlier.) But the ball then still rides the moving, tilting faces: released at the seat instead, the
    releases come 30-42 ms early and 11-17 cm from the simulated ones, the apexes 3-11 cm low and the landings
-   12-38 cm off (``python -m jugglelib.sim.flight --no-ride``). So from the seat on the ball moves as a free body inside the cone of positions its centre
+   12-38 cm off (``python -m jugglelib flights --no-ride``). So from the seat on the ball moves as a free body inside the cone of positions its centre
    can take (``rho <= h tan(alpha)`` above the seat, up to where the faces end), with frictionless
    inelastic contact at the simulation's 2 ms step; the **release** is its last contact. That is the
    funnel of :mod:`jugglelib.sim.funnel` as a smooth cone instead of 36 faces.
@@ -133,7 +133,7 @@ class Drag:
 
 #: The panel's "air drag" box: this project's choice, not a published figure (the simulation has no air):
 #: C_d 0.47, the textbook value for a smooth sphere at a thrown ball's Reynolds number (about 10^4), and
-#: room air, 1.2 kg/m^3. Its effect on the predictions: ``python -m jugglelib.sim.flight --drag`` (the
+#: room air, 1.2 kg/m^3. Its effect on the predictions: ``python -m jugglelib flights --drag`` (the
 #: agreement with the drag-free simulation: apexes about 1 cm lower).
 ROOM_AIR = Drag(coefficient=0.47, air_density=1.2)
 
