@@ -231,7 +231,7 @@ def eta_dual_study(returns, epsilon: float, scale: float = 1000.0, offset: float
     )
     lowest_eta, _ = generic_eta_minimum(returns, epsilon, average=False)
     zoom = solution.eta * np.linspace(0.5, 2.0, 200)
-    weight_etas = solution.eta * np.logspace(-1.5, 1.5, 120)
+    weight_etas = solution.eta * np.logspace(-3.0, 3.0, 160)  # wide enough to reach both limits, ESS 1 and N
     return EtaDualStudy(
         solution=solution,
         etas=etas,
@@ -297,7 +297,10 @@ def printed_eta_minimiser(returns, log_density, epsilon: float) -> float:
     r"""Where :func:`printed_eta_dual` is least over :math:`\eta > 0`: ``0.0`` when
     :math:`\epsilon \ge -\log\pi_k(\theta_{best})` (the dual increases everywhere: no minimiser, its
     infimum is approached as :math:`\eta \to 0`), ``inf`` when :math:`\epsilon \le -\log\sum_i\pi_k(\theta_i)`
-    (it decreases everywhere: the infimum is approached as :math:`\eta \to \infty`), otherwise the interior root
+    (it decreases everywhere; below that bound it is unbounded below, its slope tending to
+    :math:`\epsilon + \log\sum_i\pi_k(\theta_i) < 0`: the primal, eREPS against the reference
+    distribution :math:`\propto\pi_k(\theta_i)` with the bound :math:`\epsilon + \log\sum_i\pi_k(\theta_i)`, is
+    infeasible), otherwise the interior root
     of :func:`printed_eta_dual_derivative`, found by Brent's method inside a bracket whose end signs are
     verified (the result never sits at a search bound; a root beyond 1e-300 or 1e260 of the returns'
     range is reported as 0 or inf). Returns with a tie at the best are not supported.
@@ -681,7 +684,8 @@ class XiDualStudy:
     :math:`[\xi^*/2, 2\xi^*]`; ``h_star``: :math:`h(\xi^*)`; ``generic_xi``, ``generic_kl``: the generic
     scalar minimiser of :func:`generic_xi_minimum` and the KL there (plain numpy); ``far``:
     :math:`h(\xi)/\xi` at :math:`\xi = 10^4, 10^6, 10^8` (tends to :math:`\epsilon`); ``plot_xi``,
-    ``printed_values``: :func:`printed_xi_objective` (nats) on :math:`10^{-4}` to :math:`10^2`."""
+    ``printed_values``: :func:`printed_xi_objective` (nats) at :math:`\xi = 0` and on :math:`10^{-4}` to
+    :math:`10^2`."""
 
     xis: np.ndarray
     kl_of_xi: np.ndarray
@@ -718,7 +722,7 @@ def xi_dual_study(thetas, weights, mean_k, cov_k, epsilon: float, xi_star: float
     generic_xi, _ = generic_xi_minimum(*problem, epsilon)
     generic_kl = kl_terms(*mixture_moments(generic_xi, *problem), mean_k, cov_k).kl()
     far = [ereps.xi_dual(x, *problem, epsilon) / x for x in (1e4, 1e6, 1e8)]
-    plot_xi = np.logspace(-4, 2, 200)
+    plot_xi = np.concatenate([[0.0], np.logspace(-4, 2, 200)])  # xi = 0 included: the plain fit
     printed_values = [printed_xi_objective(x, *problem, epsilon) for x in plot_xi]
     return XiDualStudy(
         xis,

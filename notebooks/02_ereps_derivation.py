@@ -45,7 +45,7 @@ import math
 
 import matplotlib.pyplot as plt
 import numpy as np
-from scipy import stats
+from scipy import special, stats
 
 from jugglelib import derivation, ereps, ereps_generic
 from jugglelib.asktell import EREPS
@@ -74,13 +74,15 @@ checks = Checks()
 # with equality exactly when the weights are uniform on the rollouts they do not set to 0. The bound
 # $\epsilon$ of step 1 caps $\mathrm{KL}(w\|u)$ from **above**, so this limits the effective sample size only
 # where the bound is **active**, $\mathrm{KL}(w\|u) = \epsilon$: then it is at most $Ne^{-\epsilon} =
-# 25\,e^{-2} \approx 3.4$, and the weights concentrate on one or two rollouts (effective sample size 1.7 to
-# 2.5 in the first nine episodes of the committed run, printed below: in six of them one dominant rollout
-# carries 0.64 to 0.77 of the weight, in the other three two rollouts carry about 0.45 each). When $k \ge 4$
+# 25\,e^{-2} \approx 3.4$, and the weights concentrate on one to three rollouts (effective sample size 1.73
+# to 3.11 in the first nine episodes of the committed run, printed below: in five of them one dominant
+# rollout carries 0.64 to 0.75 of the weight, in three (episodes 1, 5 and 9) two rollouts carry about 0.45
+# each, and in episode 8 three rollouts at the 10 s cap carry 0.328 each: three ties, $\log(25/3) = 2.12 >
+# \epsilon$, so the bound is still active). When $k \ge 4$
 # rollouts tie at the best return, which is the rule once the robot juggles the full 10 s, the bound is slack
 # (Section 2.2): the weights are uniform over the $k$ ties, $\mathrm{KL}(w\|u) = \log(N/k) < \epsilon$ and the
 # effective sample size is $k$, up to 22 of 25 in the committed run (Section 6). Either way the plain weighted
-# maximum-likelihood fit is a poor estimate of 252 numbers. With one or two effective rollouts it collapses
+# maximum-likelihood fit is a poor estimate of 252 numbers. With one to three effective rollouts it collapses
 # onto them: the covariance shrinks by orders of magnitude in the directions they happen not to spread along,
 # and the mean jumps towards them. With $k \le n = 21$ tied rollouts its covariance is exactly singular
 # (Section 5).
@@ -289,11 +291,17 @@ axes[2].semilogx(eta_study.weight_etas, weights_by_eta, lw=0.8)
 axes[2].axvline(solution.eta, color="k", ls=":")
 axes[2].set(xlabel="eta [s]", ylabel="weight w_i of each rollout", title="weights and effective sample size")
 ess_axis = axes[2].twinx()
-ess_axis.semilogx(eta_study.weight_etas, 1.0 / np.sum(weights_by_eta**2, axis=1), color="k", lw=2)
+ess_of_eta = 1.0 / np.sum(weights_by_eta**2, axis=1)
+ess_axis.semilogx(eta_study.weight_etas, ess_of_eta, color="k", lw=2)
+for limit in (1, len(returns)):  # the greedy and the uniform limit
+    ess_axis.axhline(limit, color="k", ls=":", lw=0.8)
 ess_axis.set_ylabel("effective sample size 1/sum w^2 (black)")
 plt.tight_layout()
 plt.show()
 print(f"at eta*: effective sample size {ereps.effective_sample_size(solution.weights):.2f} of {len(returns)}")
+print(
+    f"over the plotted eta* x 1e-3 to eta* x 1e3: effective sample size {ess_of_eta[0]:.2f} to {ess_of_eta[-1]:.2f}"
+)
 
 # %% [markdown]
 # Small $\eta$ is greedy (all weight on the best rollout, effective sample size 1; with $k$ rollouts tied
@@ -487,7 +495,7 @@ new_mean, new_cov = ereps.constrained_fit(0.3, thetas, weights, mean, cov)
 terms = derivation.kl_terms(new_mean, new_cov, mean, cov)
 target = 2.0 * (1.0 - ereps.kl_gaussian(mean, cov, new_mean, new_cov))
 checks(
-    "of the 16 sign choices only the corrected one gives 2(eps - KL)",
+    "an identity while derivation.kl_terms and ereps.kl_gaussian agree (two KL implementations): of the 16 sign choices only the corrected one gives 2(eps - KL)",
     derivation.matching_signs(terms, target, 1.0) == [derivation.CORRECT_SIGNS],
     f"2(eps - KL) = {target:.6f}; corrected bracket {terms.bracket(1.0, derivation.CORRECT_SIGNS):.6f}, "
     f"printed {terms.bracket(1.0, derivation.PRINTED_SIGNS):.6f}",
@@ -624,8 +632,13 @@ axes[1].axhline(1.0, color="k", ls=":", label="epsilon")
 axes[1].axvline(xi_solution.xi, color="k", ls=":")
 axes[1].set(xlabel="xi", ylabel="KL(pi_k || pi(xi)) [nats]", title="h' = eps - KL: one root")
 axes[1].legend()
-axes[2].semilogx(xi_study.plot_xi, xi_study.printed_values)
-axes[2].set(xlabel="xi", ylabel="printed objective [nats]", title="the printed objective falls from xi = 0")
+axes[2].plot(xi_study.plot_xi, xi_study.printed_values)
+axes[2].set_xscale("symlog", linthresh=1e-4)  # linear around 0, so xi = 0 (the plain fit) is on the axis
+axes[2].set(
+    xlabel="xi (linear below 1e-4, log above)",
+    ylabel="printed objective [nats]",
+    title="the printed objective falls from xi = 0",
+)
 plt.tight_layout()
 plt.show()
 
@@ -830,9 +843,20 @@ checks(
 # * has no minimiser, its infimum approached as $\eta \to 0$ (all weight on the best rollout; a unique best
 #   return is assumed here, as `derivation.printed_eta_minimiser` requires), when
 #   $\epsilon \ge -\log\pi_k(\theta_{best})$,
-# * has no minimiser, its infimum approached as $\eta \to \infty$ (uniform weights), when
-#   $\epsilon \le -\log\sum_i\pi_k(\theta_i)$,
+# * is **unbounded below** when $\epsilon < -\log\sum_i\pi_k(\theta_i)$: its slope tends to
+#   $\epsilon + \log\sum_i\pi_k(\theta_i) < 0$ as $\eta \to \infty$, so $g_p(\eta) \to -\infty$ (at
+#   equality it decreases to the limit $\sum_ip_iR_i$, not attained);
 # * and has an **interior** minimum otherwise: it does not always degenerate.
+#
+# The second case is no numerical accident: the printed dual is the correct dual of another problem.
+# With the reference distribution $p_i = \pi_k(\theta_i)/\sum_j\pi_k(\theta_j)$ over the rollouts,
+#
+# $$g_p(\eta) = \eta\Big(\epsilon + \log\sum_j\pi_k(\theta_j)\Big) + \eta\log\sum_ip_ie^{R_i/\eta},$$
+#
+# the dual of eREPS against $p$: maximise $\sum_iq_iR_i$ subject to $\mathrm{KL}(q\|p) \le \epsilon +
+# \log\sum_j\pi_k(\theta_j)$. Where that bound is negative no $q$ meets it ($\mathrm{KL} \ge 0$): the primal
+# is infeasible and its dual unbounded below. Where it is 0 only $q = p$ is feasible; as $\eta \to \infty$
+# the printed weights tend to $p$, proportional to the density, not uniform.
 #
 # Since a change of unit shifts both ends by $-n\log c$, every problem has a band of units in which the
 # printed dual has an interior minimum, but its weights then meet the KL budget only by accident: their
@@ -870,10 +894,17 @@ checks(
     + f"; correct dual (any unit): eta* = {correct.eta:.4g}, KL = {correct.kl:.6f}",
 )
 degenerate = typo.degenerate
+deg_density = derivation.log_density_in_unit(typo_thetas, typo_mean, typo_cov, 180 / math.pi)
+deg_bound = typo_epsilon + float(special.logsumexp(deg_density))  # the KL bound of eREPS against p
+deg_slopes = [derivation.printed_eta_dual(e, typo_returns, deg_density, typo_epsilon) / e for e in (1e3, 1e6)]
 checks(
-    "in radians the printed dual sends eta -> 0 (greedy), in degrees eta -> inf (uniform weights)",
-    degenerate["rad"] == 0.0 and degenerate["deg"] == math.inf,
-    f"rad: eta = {degenerate['rad']}, deg: eta = {degenerate['deg']}",
+    "in radians the printed dual sends eta -> 0 (greedy); in degrees eps + log sum pi_k(theta_i) < 0 and it is unbounded below (g_p(eta)/eta tends to that negative bound)",
+    degenerate["rad"] == 0.0
+    and degenerate["deg"] == math.inf
+    and deg_bound < 0
+    and abs(deg_slopes[-1] - deg_bound) < 1e-4 * abs(deg_bound),
+    f"rad: eta = {degenerate['rad']}; deg: eps + log sum pi_k(theta_i) = {deg_bound:.4f}, "
+    f"g_p(eta)/eta = {deg_slopes[0]:.4f} at eta = 1e3, {deg_slopes[1]:.4f} at 1e6",
 )
 juggling_log_density = stats.multivariate_normal(expert.mean, expert.cov).logpdf(episode_1["thetas"])
 best = int(np.argmax(episode_1["returns"]))
@@ -1082,13 +1113,18 @@ print(
     f"KL(pi_k || N-hat) = {bump.kl_k_to_fit:.4g} nats"
 )
 checks(
-    "a non-Gaussian pi* (bump return, n = 1): its Gaussian fit is below eps in step 1's direction, "
-    "KL(N-hat || pi_k) = eps - KL(pi* || N-hat), and above eps in the M-step's direction",
-    bump.kl_star_to_fit > 0.1
-    and bump.kl_fit_to_k < limit_epsilon
-    and abs(bump.kl_fit_to_k + bump.kl_star_to_fit - limit_epsilon) < 1e-9
-    and bump.kl_k_to_fit > limit_epsilon,
-    f"{bump.kl_fit_to_k:.4f} = {limit_epsilon:g} - {bump.kl_star_to_fit:.4f}; KL(pi_k || N-hat) = {bump.kl_k_to_fit:.4g}",
+    "an identity (checks the quadrature and the moment matching of derivation.moment_projection): "
+    "Pythagoras for the M-projection, KL(N-hat || pi_k) = eps - KL(pi* || N-hat), bump return",
+    abs(bump.kl_fit_to_k + bump.kl_star_to_fit - limit_epsilon) < 1e-9,
+    f"{bump.kl_fit_to_k:.6f} + {bump.kl_star_to_fit:.6f} - {limit_epsilon:g} = "
+    f"{bump.kl_fit_to_k + bump.kl_star_to_fit - limit_epsilon:.1e}",
+)
+checks(
+    "a non-Gaussian pi* (bump return, n = 1): it is not Gaussian (KL(pi* || N-hat) > 0), so its Gaussian fit "
+    "is strictly below eps in step 1's direction, and above eps in the M-step's direction",
+    bump.kl_star_to_fit > 0.0 and bump.kl_fit_to_k < limit_epsilon and bump.kl_k_to_fit > limit_epsilon,
+    f"KL(pi* || N-hat) = {bump.kl_star_to_fit:.4f}, KL(N-hat || pi_k) = {bump.kl_fit_to_k:.4f} < {limit_epsilon:g}, "
+    f"KL(pi_k || N-hat) = {bump.kl_k_to_fit:.4g}",
 )
 checks(
     "the N -> inf limit of plain eREPS's KL in the M-step's direction, KL(pi_k || pi*), exceeds eps for every target",
@@ -1099,15 +1135,15 @@ checks(
     f"M-step's direction: plain eREPS's median KL falls with N towards that limit and is still above eps at N = {sizes[-1]}",
     np.all(np.diff(np.median(plain_at_size, axis=1)) < 0)
     and np.median(plain_at_size[-1]) > 2.0
-    and abs(np.median(plain_at_size[-1]) / np.median(limit_kl) - 1.0) < 0.5,
+    and abs(np.median(plain_at_size[-1]) / np.median(limit_kl) - 1.0) < 0.1,
     f"median at N = {sizes[-1]}: {np.median(plain_at_size[-1]):.3f} nats against the limit {np.median(limit_kl):.3f}",
 )
 checks(
     f"step 1's direction: the median KL(pi_k+1 || pi_k) falls with N towards eps, is above eps at every N "
-    f"and within 10% of it at N = {sizes[-1]}",
+    f"and within 5% of it at N = {sizes[-1]}",
     np.all(np.diff(np.median(plain_forward, axis=1)) < 0)
     and np.all(np.median(plain_forward, axis=1) > 2.0)
-    and np.median(plain_forward[-1]) < 1.1 * 2.0,
+    and np.median(plain_forward[-1]) < 1.05 * 2.0,
     f"median at N = {sizes[-1]}: {np.median(plain_forward[-1]):.3f} nats",
 )
 fig, ax = plt.subplots(figsize=(6.5, 3.6))

@@ -383,8 +383,10 @@ def test_eta_dual_study_agrees_with_an_independent_solution():
     assert np.all(study.without_mean > 0)
     assert study.lowest_end == pytest.approx(np.ptp(returns) * math.exp(-12.0))
     assert study.lowest_eta < 1.001 * study.lowest_end and study.lowest_max_weight > 0.99
-    assert study.weights_by_eta.shape == (120, 15)
     assert np.allclose(study.weights_by_eta.sum(axis=1), 1.0)
+    # the plotted temperatures reach both limits: greedy (one rollout) and uniform (all 15)
+    ess = 1.0 / np.sum(study.weights_by_eta**2, axis=1)
+    assert ess[0] == pytest.approx(1.0, abs=0.01) and ess[-1] == pytest.approx(15.0, abs=0.1)
 
 
 def test_xi_dual_study_agrees_with_the_root_finder():
@@ -401,7 +403,9 @@ def test_xi_dual_study_agrees_with_the_root_finder():
     moments = derivation.mixture_moments(solution.xi, thetas, weights, mean, cov)
     lagrangian = derivation.mstep_lagrangian(*moments, solution.xi, thetas, weights, mean, cov, 1.0)
     assert study.h_star == pytest.approx(lagrangian, abs=1e-9)
-    assert len(study.printed_values) == len(study.plot_xi) == 200
+    assert len(study.printed_values) == len(study.plot_xi) and study.plot_xi[0] == 0.0  # the plain fit shown
+    plain = derivation.printed_xi_objective(0.0, thetas, weights, mean, cov, 1.0)
+    assert study.printed_values[0] == plain
 
 
 def test_printed_xi_landing_is_the_best_grid_point():
