@@ -66,21 +66,12 @@ def run(config, tmp_path_factory):
 # ---- screening: the torques of the run's model ------------------------------------------------------
 
 
-def test_learning_screens_its_samples_on_the_runs_variant(expert, tmp_path):
+def test_learning_screens_its_samples_on_the_runs_variant(config, expert, tmp_path):
     """A run on a stiff PD (5 x the gains) refuses exactly the samples whose commanded torques exceed the
     limits on that PD, among them samples the nominal PD passes. (That the check's torques are those the
     variant's scene applies: ``tests/test_feasibility.py``, the commanded torque test.)"""
     stiff = ModelVariant("stiff PD", (PDGains(kp_scale=5.0, kd_scale=5.0),))
-    config = LearnConfig(
-        policy=str(EXPERT),
-        episodes=1,
-        rollouts=8,
-        max_duration=0.5,
-        seed=1,
-        noise=NOISE,
-        variant=stiff,
-        nthread=1,
-    )
+    config = dataclasses.replace(config, episodes=1, rollouts=8, max_duration=0.5, seed=1, variant=stiff)
     learn(config, tmp_path / "stiff", figures=False)
     with np.load(RunFolder(tmp_path / "stiff").episode_file(0)) as data:
         thetas, safe = data["thetas"], data["safe"]
