@@ -263,8 +263,15 @@ def endurance(
 # The results table: paper vs this simulation, generated from data/results/
 # --------------------------------------------------------------------------------------------------
 
+#: The paper's figures [ploeger2020]: abstract, Sec. 5, Figures 3-4 and App. A (real robot unless said
+#: otherwise); the one table both the results table (:func:`results_table`, README) and notebook 03's
+#: side-by-side table (:func:`jugglelib.notebook.paper_vs_simulation`) read
 PAPER = {
     "learning": "consistent 10 s juggling from episode 10; all 25 samples juggle 10 s at episode 20 (real robot)",
+    "capped_in_last_episode": "25 of 25 (episode 20)",
+    "experience": "56 min of experience for 20 episodes of 25 rollouts",
+    "hand_tuned": "tuned by hand; 66.52 s mean over 30 rollouts capped at 120 s",
+    "fresh_seeds": "not reported (no held-out seeds)",
     "evaluation": "learned 106.82 s vs hand-tuned 66.52 s (mean of 30 rollouts capped at 120 s, real robot)",
     "endurance": "33 min, about 4500 catches (second try; 15 min on the first)",
     "batch_size": "60 seeds at N = 10, 25, 50: N = 25 converged most often (simulation)",

@@ -154,17 +154,6 @@ def compare_runs(run_a: str | os.PathLike, run_b: str | os.PathLike) -> RunCompa
 # Notebook 03: the paper's figures next to the committed results
 # --------------------------------------------------------------------------------------------------
 
-# [ploeger2020]: abstract, Sec. 5, Figures 3-4 and App. A (real robot unless said otherwise)
-PAPER_FIGURES = {
-    "capped_in_last_episode": "25 of 25 (episode 20)",
-    "experience": "56 min of experience for 20 episodes of 25 rollouts",
-    "batch_size": "N = 25 converged most often (60 seeds at N = 10, 25, 50; simulation)",
-    "hand_tuned": "tuned by hand; 66.52 s mean over 30 rollouts capped at 120 s",
-    "fresh_seeds": "not reported (no held-out seeds)",
-    "endurance": "33 min, more than 4500 catches (second try; 15 min on the first)",
-    "ablation": "argued in words (no curve)",
-}
-
 
 def _json(path: Path) -> dict:
     if not path.exists():
@@ -210,6 +199,7 @@ def _batch_rows(batch: dict) -> tuple[str, str]:
 def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLike) -> str:
     """Markdown table: each comparable figure of the paper, the committed simulation's, and what to read
     into the pair. ``results`` is ``data/results``, ``hand_tuned`` the hand-tuned policy file."""
+    from jugglelib.experiments import PAPER  # the one table of the paper's figures
     from jugglelib.learning import RunFolder  # function-level, as in compare_runs
 
     results = Path(results)
@@ -240,33 +230,33 @@ def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLik
     rows = [
         (
             "rollouts at the 10 s cap in the last episode",
-            PAPER_FIGURES["capped_in_last_episode"],
+            PAPER["capped_in_last_episode"],
             f"{capped} of {count} (episode {len(episodes)}, seed {config['seed']})",
             "one run each; the paper's is on the robot",
         ),
         (
             "experience (sum of the rollouts' juggling time)",
-            PAPER_FIGURES["experience"],
+            PAPER["experience"],
             f"{experience:.0f} min (seed {config['seed']}); {np.median(minutes):.0f} min median, "
             f"{minutes.min():.0f}-{minutes.max():.0f} min over the {len(minutes)} seeds at N = 25",
             "the paper does not say what its 56 min count; here only the time the balls are juggled",
         ),
         (
             "batch size: final means that juggle 10 s in all 10 evaluation rollouts",
-            PAPER_FIGURES["batch_size"],
+            PAPER["batch_size"],
             batch_text,
             batch_verdict,
         ),
         (
             "the hand-tuned policy",
-            PAPER_FIGURES["hand_tuned"],
+            PAPER["hand_tuned"],
             f"a scripted CMA-ES search over the pattern ({budget:,} rollouts, {budget / learner_budget:.1f} times "
             f"the learner's {learner_budget}); {evaluation['hand_tuned']['mean_duration']:.2f} s",
             "not comparable: a person against a search with a larger budget, and 120 s is the cap",
         ),
         (
             "learning success on fresh seeds",
-            PAPER_FIGURES["fresh_seeds"],
+            PAPER["fresh_seeds"],
             f"seeds {batch['seeds'][0]}-{batch['seeds'][-1]}, used to choose the exploration width: "
             f"{_rate(batch['full_duration_fraction']['25'], len(batch['seeds']))}; fresh seeds "
             f"{fresh['seeds'][0]}-{fresh['seeds'][-1]}: {_rate(fresh['full_duration_fraction']['25'], len(fresh['seeds']))}",
@@ -274,7 +264,7 @@ def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLik
         ),
         (
             "endurance (tries stop at the first drop or at 33 min)",
-            PAPER_FIGURES["endurance"],
+            PAPER["endurance"],
             f"seed {config['seed']}: longest {max(seed0['durations']) / 60:.1f} min, ended by a drop; seeds "
             f"{', '.join(r['policy'].split('seed ')[-1].rstrip(')') for r in own)}: {capped_tries} of "
             f"{sum(len(r['durations']) for r in own)} tries stopped by the cap "
@@ -283,7 +273,7 @@ def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLik
         ),
         (
             "ablation: the plot's curves against the table's figures",
-            PAPER_FIGURES["ablation"],
+            PAPER["ablation"],
             "; ".join(
                 f"{a}: last-episode rollouts {sampled[a]:.2f} s, final mean {final[a]:.2f} s" for a in sampled
             ),
