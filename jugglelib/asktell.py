@@ -104,10 +104,10 @@ class AskTellLearner(abc.ABC):
     @classmethod
     @abc.abstractmethod
     def create(
-        cls, mean: Any, cov: Any, *, rollouts: int, epsilon: float, seed: Any, options: dict
+        cls, mean: Any, cov: Any, *, rollouts: int, epsilon: float, seed: Any, learner_options: dict
     ) -> AskTellLearner:
         """A learner for a study of ``rollouts`` rollouts per update with KL bound ``epsilon`` (nats),
-        started at N(mean, cov), drawing from ``seed``; ``options`` are its :attr:`OPTIONS`."""
+        started at N(mean, cov), drawing from ``seed``; ``learner_options`` are its :attr:`OPTIONS`."""
 
     @property
     @abc.abstractmethod
@@ -193,11 +193,11 @@ class GaussianLearner(AskTellLearner):
 
     @classmethod
     def create(
-        cls, mean: Any, cov: Any, *, rollouts: int, epsilon: float, seed: Any, options: dict
+        cls, mean: Any, cov: Any, *, rollouts: int, epsilon: float, seed: Any, learner_options: dict
     ) -> GaussianLearner:
-        """``cls(mean, cov, epsilon=epsilon, seed=seed, **options)``; the batch size is the caller's."""
-        validate.fields(options, f"{cls.kind} options", cls.OPTIONS)
-        return cls(mean, cov, epsilon=epsilon, seed=seed, **options)
+        """``cls(mean, cov, epsilon=epsilon, seed=seed, **learner_options)``; the batch size is the caller's."""
+        validate.fields(learner_options, f"{cls.kind} options", cls.OPTIONS)
+        return cls(mean, cov, epsilon=epsilon, seed=seed, **learner_options)
 
     @property
     def mean(self) -> np.ndarray:

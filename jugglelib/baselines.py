@@ -138,12 +138,14 @@ class CMAES(AskTellLearner):
         self._setup(mean, cov, popsize, dict(options or {}), generator_state(rng))
 
     @classmethod
-    def create(cls, mean: Any, cov: Any, *, rollouts: int, epsilon: float, seed: Any, options: dict) -> CMAES:
+    def create(
+        cls, mean: Any, cov: Any, *, rollouts: int, epsilon: float, seed: Any, learner_options: dict
+    ) -> CMAES:
         """CMA-ES with one population per update (``popsize = rollouts``); it has no KL bound, so
-        ``epsilon`` is not used. ``options`` are pycma options (they override
+        ``epsilon`` is not used. ``learner_options`` are pycma options (they override
         :data:`CMA_FLAT_REWARD_OPTIONS`)."""
-        validate.fields(options, "CMAES options (pycma's)", cls.OPTIONS)
-        return cls(mean, cov, popsize=rollouts, seed=seed, options=options)
+        validate.fields(learner_options, "CMAES options (pycma's)", cls.OPTIONS)
+        return cls(mean, cov, popsize=rollouts, seed=seed, options=learner_options)
 
     def _setup(self, mean: Any, cov: Any, popsize: int | None, options: dict, rng_state: dict) -> None:
         self._mean0, self._cov0, self._chol0 = validate.gaussian(mean, cov)

@@ -39,12 +39,13 @@ def create(
     rollouts: int,
     epsilon: float,
     seed: Any,
-    options: dict | None = None,
+    learner_options: dict | None = None,
 ) -> AskTellLearner:
     """A new learner of ``algorithm`` at N(mean, cov) for ``rollouts`` rollouts per update, KL bound
-    ``epsilon`` (nats), drawing from ``seed``, with its own ``options`` (see the table above)."""
+    ``epsilon`` (nats), drawing from ``seed``, with its own ``learner_options`` (see the table above)."""
     cls = learner_class(algorithm)
-    return cls.create(mean, cov, rollouts=rollouts, epsilon=epsilon, seed=seed, options=dict(options or {}))
+    options = dict(learner_options or {})
+    return cls.create(mean, cov, rollouts=rollouts, epsilon=epsilon, seed=seed, learner_options=options)
 
 
 def from_state(state: Any) -> AskTellLearner:

@@ -273,7 +273,7 @@ def make_learner(config: LearnConfig, start: JugglingPolicy) -> AskTellLearner:
         rollouts=config.rollouts,
         epsilon=config.epsilon,
         seed=np.random.default_rng(learner_seed(config.seed)),
-        options=config.learner_options,
+        learner_options=config.learner_options,
     )
 
 

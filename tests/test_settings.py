@@ -226,14 +226,16 @@ def test_rollout_options_are_one_object_and_keywords_override_them(expert):
 def test_one_registry_makes_and_reloads_every_learner(tmp_path):
     mean, cov = np.zeros(3), np.eye(3)
     for name, options in (("ereps", {}), ("plain-ereps", {"ridge": 1e-6}), ("cma-es", {"CMA_active": False})):
-        learner = learners.create(name, mean, cov, rollouts=6, epsilon=1.0, seed=2, options=options)
+        learner = learners.create(name, mean, cov, rollouts=6, epsilon=1.0, seed=2, learner_options=options)
         assert isinstance(learner, learners.LEARNERS[name])
         learner.tell(learner.ask(6), np.arange(6.0))
         learner.save(tmp_path / f"{name}.json")
         again = learners.load(tmp_path / f"{name}.json")
         assert type(again) is type(learner) and np.array_equal(again.ask(6), learner.ask(6))
     with pytest.raises(InputError, match=r"PlainEREPS options has unknown setting\(s\) \['rige'\]"):
-        learners.create("plain-ereps", mean, cov, rollouts=6, epsilon=1.0, seed=0, options={"rige": 1.0})
+        learners.create(
+            "plain-ereps", mean, cov, rollouts=6, epsilon=1.0, seed=0, learner_options={"rige": 1.0}
+        )
     with pytest.raises(InputError, match="algorithm must be one of"):
         learners.create("ppo", mean, cov, rollouts=6, epsilon=1.0, seed=0)
 

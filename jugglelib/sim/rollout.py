@@ -50,8 +50,9 @@ from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
 DEFAULT_NOISE = NoiseModel()
 DEFAULT_CHUNK_DURATION = 0.5  # s of simulated time between checks for dropped balls
 
-#: a trajectory reference: times t (T,) s -> (q_ref, qd_ref), each (T, 4) rad and rad/s
-Reference = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: a reference as a function: times t (T,) s -> (q_ref, qd_ref), each (T, 4) rad and rad/s (the robot side's
+#: ``robot.backend.Reference`` is a reference sampled at the control steps)
+ReferenceFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class RolloutInputError(InputError):
@@ -169,7 +170,7 @@ def initial_qpos(starts: np.ndarray, episode: EpisodeNoise, variant: ModelVarian
 
 
 def simulate(
-    references: Sequence[Reference],
+    references: Sequence[ReferenceFunction],
     starts,
     *,
     holds,
@@ -403,7 +404,7 @@ def simulate_references(
 # --------------------------------------------------------------------------------------------------
 
 
-def _groups(references: list[Reference]) -> list[tuple[Reference, np.ndarray]]:
+def _groups(references: list[ReferenceFunction]) -> list[tuple[ReferenceFunction, np.ndarray]]:
     """The distinct references (by identity) of a list, each with the rows that use it."""
     rows: dict[int, list[int]] = {}
     for row, reference in enumerate(references):
@@ -411,7 +412,7 @@ def _groups(references: list[Reference]) -> list[tuple[Reference, np.ndarray]]:
     return [(references[r[0]], np.array(r)) for r in rows.values()]
 
 
-def _policy_reference(policy: JugglingPolicy) -> Reference:
+def _policy_reference(policy: JugglingPolicy) -> ReferenceFunction:
     def reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q, qd, _ = policy.reference(t)
         return q, qd
@@ -419,7 +420,7 @@ def _policy_reference(policy: JugglingPolicy) -> Reference:
     return reference
 
 
-def _array_reference(q: np.ndarray, qd: np.ndarray, dt: float) -> Reference:
+def _array_reference(q: np.ndarray, qd: np.ndarray, dt: float) -> ReferenceFunction:
     def reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = t / dt
         k = np.clip(np.floor(x).astype(np.intp), 0, len(q) - 2)
