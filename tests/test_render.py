@@ -446,15 +446,15 @@ def test_the_tuning_panel_exports_the_rollout_it_shows(tmp_path):
 def test_the_backend_is_chosen_by_itself_and_overridden_by_mujoco_gl(monkeypatch):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
-    monkeypatch.setattr(render, "_egl_devices", lambda: 1)
-    monkeypatch.setattr(render, "_has_osmesa", lambda: True)
+    monkeypatch.setattr(render.gl, "_egl_devices", lambda: 1)
+    monkeypatch.setattr(render.gl, "_has_osmesa", lambda: True)
     assert render.gl_backend() == "egl"
-    monkeypatch.setattr(render, "_egl_devices", lambda: 0)
+    monkeypatch.setattr(render.gl, "_egl_devices", lambda: 0)
     assert render.gl_backend() == "osmesa"
     monkeypatch.setenv("MUJOCO_GL", "GLFW")
     assert render.gl_backend() == "glfw"
     monkeypatch.delenv("MUJOCO_GL")
-    monkeypatch.setattr(render, "_has_osmesa", lambda: False)
+    monkeypatch.setattr(render.gl, "_has_osmesa", lambda: False)
     with pytest.raises(
         render.GLUnavailableError, match=r"apt-get install libegl1 .*apt-get install libosmesa6"
     ):
@@ -491,7 +491,7 @@ def test_rendering_works_without_mujoco_gl_even_after_mujoco_was_imported():
     assert backend in ("egl", "osmesa") and shape.startswith("(48, 64, 3)")
 
 
-@pytest.mark.skipif(not render._has_osmesa(), reason="libOSMesa is not installed")
+@pytest.mark.skipif(not render.gl._has_osmesa(), reason="libOSMesa is not installed")
 def test_mujoco_gl_osmesa_is_honoured():
     done = _run(FRAME.format(policy=str(EXPERT_FILE)), MUJOCO_GL="osmesa")
     assert done.returncode == 0, done.stderr
