@@ -81,7 +81,7 @@ def _ours(pid: int) -> bool:
 
 def _suspects(table) -> set[int]:
     """Running descendants of this process, and meshcat servers started from this session anywhere."""
-    tagged = {pid for pid, (_, _, cmd) in table.items() if viz._SERVER_TAG in cmd and _ours(pid)}
+    tagged = {pid for pid, (_, _, cmd) in table.items() if viz.server._SERVER_TAG in cmd and _ours(pid)}
     return (_descendants(table, os.getpid()) | tagged) & _running(table)
 
 
