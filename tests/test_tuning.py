@@ -18,6 +18,7 @@ from jugglelib.sim import feasibility
 from jugglelib.sim.model import ball_seat_frame
 from jugglelib.tuning import DEFAULT_POLICY_DIR, FULL, SYMMETRIC, PanelError, TuningPanel, slider_specs
 from jugglelib.tuning import improve as imp
+from jugglelib.tuning import layout as layout_module
 from jugglelib.tuning import panel as panel_module
 from jugglelib.tuning.view import VIA_POINTS, via_point_position
 from jugglelib.wam import JOINT_NAMES
@@ -128,7 +129,7 @@ def test_flights_are_listed_and_coloured_by_their_catch_error(panel):
     rows = panel.flight_list.value.split("<tr")[2:]
     assert len(rows) == len(prediction.flights) == 5
     for row, flight in zip(rows, prediction.flights, strict=True):
-        assert panel_module._VERDICT_HTML[flight.verdict] in row
+        assert layout_module._VERDICT_HTML[flight.verdict] in row
         assert f"{flight.catch_error * 1000:.0f}" in row and flight.verdict in row
     colours = panel.scene.points["flights_arcs"][1]
     released = [f for f in prediction.flights if f.released]

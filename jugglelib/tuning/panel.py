@@ -33,12 +33,15 @@ policy JSON files, never replacing a file unless "overwrite" is ticked.
 
 Thread safety: Improve's thread loads its result and updates its progress while the kernel handles the
 sliders; every change of the panel's state and every command to the scene runs under one lock.
+
+The class is assembled from one part per concern: this module holds the editing (slider addresses, the
+state, undo and redo, the update after every change, the view, Improve's glue);
+:mod:`~jugglelib.tuning.layout` the widgets and their layout, :mod:`~jugglelib.tuning.playback` Simulate
+and Export video, :mod:`~jugglelib.tuning.files` Save and Load.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import html
 import os
 import threading
 from pathlib import Path
@@ -47,12 +50,22 @@ import ipywidgets as widgets
 import numpy as np
 
 from jugglelib import policy as pol
-from jugglelib import render, sim, viz
+from jugglelib import sim, viz
 from jugglelib.policy import JugglingPolicy, PolicyError
 from jugglelib.safety import Limits, check
 from jugglelib.sim.flight import ROOM_AIR, FlightModel, FlightPrediction
 from jugglelib.tuning import improve as imp
+from jugglelib.tuning.files import PanelFiles
 from jugglelib.tuning.history import EditHistory, PanelState
+from jugglelib.tuning.layout import (
+    FULL,
+    LAST_SAVED,
+    NO_COMPARE,
+    SYMMETRIC,
+    PanelLayout,
+    flight_table,
+)
+from jugglelib.tuning.playback import PanelPlayback
 from jugglelib.tuning.plots import PatternPlots
 from jugglelib.tuning.sliders import SliderSpec, out_of_range, slider_specs
 from jugglelib.tuning.view import CAMERAS, VIA_POINTS, PatternView
@@ -63,60 +76,14 @@ __all__ = ["DEFAULT_POLICY_DIR", "FULL", "SYMMETRIC", "TuningPanel"]
 
 #: The repository's policy folder (``data/policies``), where the panel saves and loads by default.
 DEFAULT_POLICY_DIR = Path(__file__).resolve().parents[2] / "data" / "policies"
-SYMMETRIC, FULL = "symmetric (21)", "full (64)"
-NO_COMPARE, LAST_SAVED = "(none)", "(last saved)"
-
 _COLOURS = {"ok": None, "involved": "#f0a000", "out": "#d62728"}
-_VERDICT_HTML = {"in": "#1a7f37", "rim": "#9a7d00", "out": "#b0007a", "no release": "#b0007a"}
 
 
 class PanelError(InputError):
     """Bad input to the panel (a slider address or value); the message names it and the rule."""
 
 
-def _html_lines(lines, colour: str) -> str:
-    body = "<br>".join(html.escape(line) for line in lines)
-    return (
-        f'<div style="color:{colour};font-family:monospace;font-size:12px;white-space:pre-wrap">{body}</div>'
-    )
-
-
-def flight_table(prediction: FlightPrediction | None) -> str:
-    """The predicted flights as an HTML table, each row coloured by its verdict."""
-    if prediction is None:
-        return "<div style='color:#777;font-size:12px'>predicted flights off</div>"
-    head = ("throw", "release s", "apex m", "flight s", "catch error mm", "ms", "")
-    rows = []
-    for f in prediction.flights:
-        label = f"{f.throw.part} {f.throw.ball_name.replace('_', ' ')}"
-        if not f.released:
-            cells = (label, "", "", "", "", "", "no release")
-        elif f.landing is None:
-            cells = (label, f"{f.release_time:.3f}", f"{f.apex[2]:.2f}", "", "", "", "out")
-        else:
-            cells = (
-                label,
-                f"{f.release_time:.3f}",
-                f"{f.apex[2]:.2f}",
-                f"{f.flight_time:.3f}",
-                f"{f.catch_error * 1000:.0f}",
-                f"{f.catch_delay * 1000:+.0f}",
-                f.verdict,
-            )
-        colour = _VERDICT_HTML[f.verdict]
-        rows.append(
-            f"<tr style='color:{colour}'>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>"
-        )
-    header = "<tr>" + "".join(f"<th style='text-align:left'>{h}</th>" for h in head) + "</tr>"
-    return (
-        "<table style='font-family:monospace;font-size:12px;border-spacing:8px 0'>"
-        + header
-        + "".join(rows)
-        + "</table>"
-    )
-
-
-class TuningPanel:
+class TuningPanel(PanelLayout, PanelPlayback, PanelFiles):
     """Sliders for every via point, predicted flights, plots, safety report, meshcat view and the buttons.
 
     ``policy``: the pattern to start from. ``scene``: ``True`` (default) starts a meshcat server for the
@@ -178,177 +145,6 @@ class TuningPanel:
 
         self._build_widgets(n_rollouts, seed, max_duration, flights)
         self._set_policy(policy, source="initial policy")
-
-    # ---- widgets --------------------------------------------------------------------------------
-
-    def _build_widgets(self, n_rollouts: int, seed: int, max_duration: float, flights: bool) -> None:
-        W = widgets
-        self.sliders: dict[SliderSpec, widgets.FloatSlider] = {}
-        for spec in self.specs:
-            label = spec.joint if spec.joint is not None else spec.point
-            slider = W.FloatSlider(
-                value=min(max(0.0, spec.lower), spec.upper) if spec.quantity != "duration" else 0.1,
-                min=spec.lower,
-                max=spec.upper,
-                step=spec.step,
-                description=label if spec.quantity != "velocity" else f"{label} qd",
-                readout_format=".3f",
-                continuous_update=True,
-                style={"description_width": "120px"},
-                layout=W.Layout(width="98%"),
-                tooltip=spec.name,
-            )
-            slider.observe(self._on_slider(spec), names="value")
-            self.sliders[spec] = slider
-
-        def box(title: str, children) -> widgets.VBox:
-            return W.VBox(
-                [W.HTML(title), *children],
-                layout=W.Layout(border="1px solid #ddd", padding="2px", margin="2px"),
-            )
-
-        def point_box(point: str) -> widgets.VBox:
-            mine = [s for s in self.specs if s.point == point]
-            ordered = [s for s in mine if s.quantity == "position"] + [
-                s for s in mine if s.quantity == "velocity"
-            ]
-            title = f"<b>{point}</b> <span style='color:#777'>(rad; qd rad/s)</span>"
-            return box(title, [self.sliders[s] for s in ordered])
-
-        def part_tab(points, segments) -> widgets.VBox:
-            durations = [
-                self.sliders[s] for s in self.specs if s.quantity == "duration" and s.point in segments
-            ]
-            grid = W.GridBox([point_box(p) for p in points], layout=W.Layout(grid_template_columns="50% 50%"))
-            return W.VBox([grid, box("<b>durations</b> <span style='color:#777'>(s)</span>", durations)])
-
-        self._velocity_sliders = [self.sliders[s] for s in self.specs if s.quantity == "velocity"]
-        self.tabs = W.Tab(
-            children=[
-                part_tab(pol.CYCLE_POINTS, pol.CYCLE_SEGMENTS),
-                part_tab(pol.STROKE_POINTS, pol.STROKE_SEGMENTS),
-            ]
-        )
-        self.tabs.set_title(0, "cycle: throw 1, catch 2, throw 2, catch 1")
-        self.tabs.set_title(1, "stroke")
-
-        self.mode = W.ToggleButtons(options=[SYMMETRIC, FULL], value=SYMMETRIC, description="edit")
-        self.mode.observe(self._on_mode, names="value")
-        self.undo_button = W.Button(
-            description="undo", icon="undo", disabled=True, layout=W.Layout(width="90px")
-        )
-        self.redo_button = W.Button(
-            description="redo", icon="repeat", disabled=True, layout=W.Layout(width="90px")
-        )
-        self.undo_button.on_click(lambda _: self.undo())
-        self.redo_button.on_click(lambda _: self.redo())
-        self.via_point = W.ToggleButtons(options=list(VIA_POINTS), value="start", description="show")
-        self.via_point.style.button_width = "72px"
-        self.via_point.observe(lambda change: self._refresh(), names="value")
-        self.camera = W.Dropdown(options=list(CAMERAS), value="workspace", description="camera")
-        self.camera.observe(lambda change: self.set_camera(change["new"]), names="value")
-        self.flights_box = W.Checkbox(value=bool(flights), description="predicted flights")
-        self.drag_box = W.Checkbox(value=False, description="air drag")
-        for checkbox in (self.flights_box, self.drag_box):
-            checkbox.observe(lambda change: self._refresh(), names="value")
-        self.compare = W.Dropdown(options=[NO_COMPARE, LAST_SAVED], value=NO_COMPARE, description="compare")
-        self.compare.observe(lambda change: self._on_compare(), names="value")
-        self.start_info = W.HTML()
-        self.note = W.HTML()
-
-        self.view = W.HTML(self.scene.iframe(height=430), layout=W.Layout(width="100%"))
-        self.plot = W.Image(format=PatternPlots.FORMAT, layout=W.Layout(width="100%"))
-        self.safety = W.HTML()
-        self.flight_list = W.HTML()
-
-        self.simulate_button = W.Button(description="Simulate", button_style="success", icon="play")
-        self.simulate_button.on_click(lambda _: self.simulate())
-        self.n_rollouts = W.BoundedIntText(
-            value=n_rollouts, min=1, max=100, description="rollouts", layout=W.Layout(width="160px")
-        )
-        self.seed = W.IntText(value=seed, description="seed", layout=W.Layout(width="160px"))
-        self.max_duration = W.BoundedFloatText(
-            value=max_duration,
-            min=0.1,
-            max=120.0,
-            step=0.1,
-            description="max s",
-            layout=W.Layout(width="160px"),
-        )
-        self.replay = W.Dropdown(options=[], description="replay", layout=W.Layout(width="180px"))
-        self.replay.observe(self._on_replay, names="value")
-        self.time = W.FloatSlider(
-            value=0.0, min=0.0, max=1.0, step=1.0 / self.fps, description="t [s]", readout_format=".2f",
-            disabled=True, continuous_update=True, layout=W.Layout(width="420px"),
-        )  # fmt: skip
-        self.time.observe(self._on_time, names="value")
-        self.play_button = W.Button(description="play from t", icon="play", disabled=True)
-        self.play_button.on_click(lambda _: self.play(int(self.replay.value or 0), start=self.time.value))
-        self.sim_report = W.HTML()
-        self.video_name = W.Text(value="rollout.mp4", description="video", layout=W.Layout(width="320px"))
-        self.export_button = W.Button(description="Export video", icon="film", disabled=True)
-        self.export_button.on_click(lambda _: self.export())
-
-        self.improve_button = W.Button(description="Improve", icon="magic", button_style="info")
-        self.improve_button.on_click(lambda _: self.improve())
-        self.cancel_button = W.Button(description="cancel", icon="stop", disabled=True)
-        self.cancel_button.on_click(lambda _: self.cancel_improve())
-        self.progress = W.FloatProgress(value=0.0, min=0.0, max=1.0, description="Improve", bar_style="info")
-        self.improve_status = W.HTML()
-
-        self.files = W.Dropdown(options=[], description="file", layout=W.Layout(width="320px"))
-        self.load_button = W.Button(description="Load", icon="folder-open")
-        self.load_button.on_click(lambda _: self.load(self.files.value) if self.files.value else None)
-        self.refresh_button = W.Button(
-            description="", icon="refresh", layout=W.Layout(width="40px"), tooltip="rescan the folder"
-        )
-        self.refresh_button.on_click(lambda _: self._scan_files())
-        self.save_name = W.Text(description="save as", layout=W.Layout(width="320px"))
-        self.overwrite = W.Checkbox(value=False, description="overwrite an existing file")
-        self.save_button = W.Button(description="Save", icon="save")
-        self.save_button.on_click(lambda _: self.save())
-        self.file_status = W.HTML()
-        self._scan_files()
-
-        beside = W.VBox(
-            [self.flight_list, self.start_info, self.safety],
-            layout=W.Layout(width="50%", padding="0 0 0 8px"),
-        )
-        self.widget = W.VBox(
-            [
-                W.HBox([self.mode, self.undo_button, self.redo_button, self.note]),
-                W.HBox([self.via_point]),
-                self.tabs,
-                W.HBox([self.camera, self.flights_box, self.drag_box, self.compare]),
-                W.HBox([W.Box([self.view], layout=W.Layout(width="50%")), beside]),
-                self.plot,
-                W.HBox([self.simulate_button, self.n_rollouts, self.seed, self.max_duration, self.replay]),
-                W.HBox([self.time, self.play_button]),
-                self.sim_report,
-                W.HBox([self.video_name, self.export_button]),
-                W.HBox([self.improve_button, self.cancel_button, self.progress]),
-                self.improve_status,
-                W.HBox([self.files, self.load_button, self.refresh_button]),
-                W.HBox([self.save_name, self.overwrite, self.save_button]),
-                self.file_status,
-            ]
-        )
-
-    def _say(self, kind: str, lines, colour: str) -> None:
-        """Show ``lines`` in the panel's "file", "sim", "safety", "note" or "improve" area (and :attr:`messages`)."""
-        lines = list(lines)
-        self.messages[kind] = "\n".join(lines)
-        area = {
-            "file": self.file_status,
-            "sim": self.sim_report,
-            "safety": self.safety,
-            "note": self.note,
-            "improve": self.improve_status,
-        }[kind]
-        area.value = _html_lines(lines, colour)
-
-    def _repr_mimebundle_(self, **kwargs):
-        return self.widget._repr_mimebundle_(**kwargs)
 
     # ---- addressing sliders by their place in the pattern ---------------------------------------
 
@@ -666,109 +462,6 @@ class TuningPanel:
             self.plots.compare(other)
             self._refresh()
 
-    # ---- simulation -----------------------------------------------------------------------------
-
-    def simulate(self):
-        """Run the noisy rollouts of the Simulate controls and play the first; None if not run.
-
-        The policy must pass the safety check: an unsafe (or invalid) one is not simulated and the panel
-        says why. Returns the :class:`jugglelib.sim.RolloutResult`.
-        """
-        with self._lock:
-            if not self._safe():
-                reason = "invalid pattern" if self._policy is None else self.report.describe()
-                self._say("sim", ["not simulated: the pattern is unsafe", *reason.splitlines()], "#d62728")
-                return None
-            policy = self._policy
-        n, seed, duration = int(self.n_rollouts.value), int(self.seed.value), float(self.max_duration.value)
-        try:
-            result = sim.rollouts(policy, n, seed=seed, noise=self.noise, max_duration=duration, record=True)
-        except (sim.RolloutInputError, sim.SimulationError, ValueError) as exc:
-            self._say("sim", [f"simulation failed: {exc}"], "#d62728")
-            return None
-        with self._lock:
-            self.last_result = result
-            lines = [
-                f"{n} noisy rollout(s), seed {seed}, cap {result.max_duration:g} s: mean juggling time "
-                f"{result.durations.mean():.2f} s, {int(result.success.sum())} of {n} reached the cap"
-            ]
-            lines += [
-                f"rollout {i}: juggled {d:.2f} s, {int(c)} catch(es)"
-                for i, (d, c) in enumerate(zip(result.durations, result.catches, strict=True))
-            ]
-            self._say("sim", lines, "#222")
-            self._syncing = True
-            try:
-                self.replay.options = [
-                    (f"rollout {i} ({d:.2f} s)", i) for i, d in enumerate(result.durations)
-                ]
-                self.replay.value = 0
-            finally:
-                self._syncing = False
-            self.export_button.disabled = False
-            self.play(0)
-        return result
-
-    def _recorded_end(self, rollout: int) -> float:
-        """The time (s) of the last recorded step of a rollout."""
-        valid = np.isfinite(self.last_result.recording.arm_q[rollout, :, 0])
-        return float(self.last_result.recording.time[np.flatnonzero(valid)[-1]])
-
-    def play(self, rollout: int = 0, *, start: float = 0.0) -> dict:
-        """Animate rollout ``rollout`` of the last simulation from ``start`` (s) at real speed."""
-        if self.last_result is None:
-            raise RuntimeError("nothing simulated yet: press Simulate first")
-        with self._lock:
-            self._syncing = True
-            try:
-                self.time.max = max(self._recorded_end(rollout), self.time.step)
-                self.time.value = min(max(float(start), 0.0), self.time.max)
-                self.time.disabled = self.play_button.disabled = False
-            finally:
-                self._syncing = False
-            return self.scene.animate(
-                self.last_result.recording, rollout, fps=self.fps, start=self.time.value
-            )
-
-    def export(self, path: str | os.PathLike | None = None, **options) -> Path | None:
-        """Render the rollout shown (the replay choice) of the last simulation to ``path`` (default: the
-        "video" box), MP4 or GIF by its suffix; ``options`` go to :func:`jugglelib.render.export_rollout`.
-        Returns the file, or None when nothing was simulated or the export failed (the panel says why)."""
-        if self.last_result is None:
-            self._say("sim", ["nothing to export: press Simulate first"], "#d62728")
-            return None
-        rollout = int(self.replay.value or 0)
-        lines = [
-            line for line in self.messages["sim"].splitlines() if not line.startswith(("video", "export"))
-        ]
-        try:
-            video = render.export_rollout(
-                self.last_result,
-                rollout,
-                Path(path or self.video_name.value),
-                label=f"rollout {rollout}",
-                **options,
-            )
-        except (render.RenderError, render.RenderInputError, OSError) as exc:
-            self._say("sim", [*lines, f"export failed: {exc}"], "#d62728")
-            return None
-        self._say(
-            "sim", [*lines, f"video of rollout {rollout}: {video.path} ({video.seconds:.2f} s)"], "#222"
-        )
-        return video.path
-
-    def _on_replay(self, change) -> None:
-        if not self._syncing and change["new"] is not None and self.last_result is not None:
-            self.play(int(change["new"]))
-
-    def _on_time(self, change) -> None:
-        if self._syncing or self.last_result is None:
-            return
-        with self._lock:
-            self.scene.show_recording(
-                self.last_result.recording, int(self.replay.value or 0), float(change["new"])
-            )
-
     # ---- Improve --------------------------------------------------------------------------------
 
     def improve(self) -> imp.Improver | None:
@@ -839,96 +532,7 @@ class TuningPanel:
             colour = {"done": "#1a7f37", "cancelled": "#b35900"}.get(progress.state, "#d62728")
             self._say("improve", lines, colour)
 
-    # ---- files ----------------------------------------------------------------------------------
-
-    def _scan_files(self) -> None:
-        files = sorted(p.name for p in self.policy_dir.glob("*.json")) if self.policy_dir.is_dir() else []
-        current = self.files.value
-        self.files.options = files
-        if current in files:
-            self.files.value = current
-        chosen = self.compare.value
-        self._syncing = True
-        try:
-            self.compare.options = [NO_COMPARE, LAST_SAVED, *files]
-            self.compare.value = chosen if chosen in self.compare.options else NO_COMPARE
-        finally:
-            self._syncing = False
-
-    def _policy_to_save(self, name: str) -> tuple[JugglingPolicy, str]:
-        """The edited pattern as a policy named ``name``, and a note on what happened to the Gaussian.
-
-        A Gaussian of the loaded policy is kept with its covariance and re-centred on the edited pattern
-        (it describes the exploration around the via points being tuned); it is dropped when the
-        pattern left the reduced view (the Gaussian lives on the 21 reduced parameters).
-        """
-        edited = dataclasses.replace(self._policy, name=name)
-        if self._base.mean is None:
-            return edited, ""
-        try:
-            theta = edited.to_vector(strict=True)
-        except pol.NotInReducedViewError:
-            return edited, "; its Gaussian was dropped (the pattern is not in the reduced view)"
-        return edited.with_gaussian(theta, self._base.cov), "; Gaussian re-centred on the edited pattern"
-
-    def save(self, filename: str | None = None, *, overwrite: bool | None = None) -> Path | None:
-        """Save the edited policy to ``policy_dir / filename`` (default: the "save as" field).
-
-        An existing file is replaced only with ``overwrite`` (default: the checkbox); otherwise nothing is
-        written and the panel says so. Returns the path written, or None.
-        """
-        filename = (self.save_name.value if filename is None else filename).strip()
-        overwrite = self.overwrite.value if overwrite is None else bool(overwrite)
-        if not filename or "/" in filename or "\\" in filename or filename.startswith("."):
-            self._say("file", [f"not saved: {filename!r} is not a plain file name"], "#d62728")
-            return None
-        if not filename.endswith(".json"):
-            filename += ".json"
-        with self._lock:
-            if self._policy is None:
-                self._say("file", ["not saved: the sliders do not make a valid policy"], "#d62728")
-                return None
-            path = self.policy_dir / filename
-            existed = path.exists()
-            if existed and not overwrite:
-                self._say(
-                    "file",
-                    [f"not saved: {path} exists; tick 'overwrite an existing file' to replace it"],
-                    "#b35900",
-                )
-                return None
-            policy, note = self._policy_to_save(Path(filename).stem)
-            try:
-                policy.save(path, overwrite=overwrite)
-            except (OSError, PolicyError) as exc:
-                self._say("file", [f"not saved: {exc}"], "#d62728")
-                return None
-            self.last_saved = policy
-            unsafe = "" if self.report.ok else " (WARNING: the pattern is unsafe)"
-            verb = "replaced" if existed else "saved"
-            self._say("file", [f"{verb} {path}{note}{unsafe}"], "#1a7f37" if self.report.ok else "#b35900")
-            self._scan_files()
-            if self.compare.value == LAST_SAVED:
-                self.compare_with(policy)
-            return path
-
-    def load(self, path: str | os.PathLike) -> bool:
-        """Load a policy file (a bare name is looked up in ``policy_dir``); a bad file leaves everything as it was.
-
-        Returns True when loaded (the history starts afresh); otherwise the panel shows the reason.
-        """
-        path = Path(path)
-        if not path.is_absolute() and not path.exists():
-            path = self.policy_dir / path
-        try:
-            policy = JugglingPolicy.load(path)
-        except PolicyError as exc:
-            self._say("file", [f"not loaded: {exc}"], "#d62728")
-            return False
-        note = self._set_policy(policy, source=path.name)
-        lines = [f"loaded {path}"] + ([note] if note else [])
-        self._say("file", lines, "#1a7f37" if not note else "#b35900")
-        return True
+    # ---- construction from a file -----------------------------------------------------------
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, **options) -> TuningPanel:
