@@ -11,11 +11,15 @@ from jugglelib.cli.experiments import DEFAULT_POLICY, RESULTS, _add_executor_opt
 from jugglelib.cli.settings import add_noise_options, noise_of
 from jugglelib.cli.types import integer, policy_file, positive_float
 from jugglelib.learning import LearnConfig
+from jugglelib.robustness import Study
+
+#: the study's settings every default below is read from
+DEFAULTS = Study(out="")
 
 
 def _run(args: argparse.Namespace) -> int:
     from jugglelib.executors import open_executor
-    from jugglelib.robustness import Study, run_study
+    from jugglelib.robustness import run_study
 
     defaults = [str(_data("policies/hand_tuned.json")), DEFAULT_POLICY]
     reuse = args.reuse if args.reuse is not None and Path(args.reuse).is_dir() else None
@@ -68,15 +72,21 @@ def add_parser(subparsers) -> None:
     )
     parser.add_argument("policies", nargs="*", type=policy_file, metavar="POLICY", help="more policy files")
     parser.add_argument(
-        "--seeds", type=positive_int, default=10, help="seeds per group (default: %(default)s)"
+        "--seeds",
+        type=positive_int,
+        default=len(DEFAULTS.seeds),
+        help="seeds per group (default: %(default)s)",
     )
     parser.add_argument(
-        "--first-seed", type=non_negative_int, default=0, help="first seed (default: %(default)s)"
+        "--first-seed",
+        type=non_negative_int,
+        default=DEFAULTS.seeds[0],
+        help="first seed (default: %(default)s)",
     )
     parser.add_argument(
         "--rollouts",
         type=positive_int,
-        default=30,
+        default=DEFAULTS.rollouts,
         help="rollouts per cell (default: %(default)s, the paper's)",
     )
     parser.add_argument(
@@ -88,11 +98,14 @@ def add_parser(subparsers) -> None:
     parser.add_argument(
         "--max-duration",
         type=positive_float,
-        default=120.0,
+        default=DEFAULTS.max_duration,
         help="s, cap of each rollout (default: %(default)s)",
     )
     parser.add_argument(
-        "--seed", type=non_negative_int, default=0, help="evaluation noise seed (default: %(default)s)"
+        "--seed",
+        type=non_negative_int,
+        default=DEFAULTS.eval_seed,
+        help="evaluation noise seed (default: %(default)s)",
     )
     add_noise_options(parser)
     parser.add_argument(
