@@ -91,7 +91,13 @@ class JugglingDuration(Objective):
 @dataclasses.dataclass(frozen=True)
 class Catches(Objective):
     """R = the number of catches before the episode ended (ball arrivals in the funnel, see
-    :mod:`jugglelib.reward`); a rollout capped at ``max_duration`` counts the catches up to the cap."""
+    :mod:`jugglelib.reward`); a rollout capped at ``max_duration`` counts the catches up to the cap.
+
+    >>> import numpy as np
+    >>> durations, catches = np.array([10.0, 2.5]), np.array([19, 4])  # two rollouts, capped at 10 s
+    >>> Catches().returns(durations, catches, 10.0).tolist(), DURATION.returns(durations, catches, 10.0).tolist()
+    ([19.0, 4.0], [10.0, 2.5])
+    """
 
     kind: ClassVar[str] = "catches"
 

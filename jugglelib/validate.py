@@ -89,7 +89,15 @@ def number(
     error: type[Exception] = InputError,
 ) -> float:
     """``value`` as a ``float`` if it is a finite real with ``minimum <= value <= maximum`` and
-    ``value > above`` (each bound optional), else ``error``. ``unit`` (e.g. ``"s"``) goes into the message."""
+    ``value > above`` (each bound optional), else ``error``. ``unit`` (e.g. ``"s"``) goes into the message.
+
+    >>> number(2, "max_duration", above=0.0, unit="s")
+    2.0
+    >>> number(True, "max_duration", above=0.0, unit="s")  # a bool is not a number
+    Traceback (most recent call last):
+    ...
+    jugglelib.validate.InputError: max_duration must be a finite number > 0.0 (s), got True
+    """
     ok = is_number(value) and math.isfinite(value)
     ok = ok and (minimum is None or value >= minimum) and (maximum is None or value <= maximum)
     ok = ok and (above is None or value > above)
