@@ -5,6 +5,8 @@ long cells are shortened. The single switch is the environment variable ``JUGGLE
 notebook reads it through :func:`running_as_test`, never directly.
 
 * :func:`running_as_test`, :func:`choose`: the two modes;
+* :func:`repository_root`: the checkout a notebook runs in (its data, policies and results), wherever the
+  kernel was started;
 * :class:`Checks`: the numerical checks of a notebook, recorded as they run and asserted at its end;
 * :func:`wilson_interval`: a confidence interval for a success rate (notebook 03's seed studies);
 * :func:`compare_runs`: two learning-run folders compared episode by episode, byte for byte;
@@ -36,6 +38,20 @@ def running_as_test() -> bool:
 def choose(full, quick):
     """Return ``quick`` in test mode and ``full`` otherwise (e.g. ``n_episodes = choose(20, 2)``)."""
     return quick if running_as_test() else full
+
+
+def repository_root(start: str | os.PathLike | None = None) -> Path:
+    """The jugglelib checkout at or above ``start`` (default: the working folder): the nearest folder
+    holding both ``jugglelib/`` and ``notebooks/``. A notebook runs in ``notebooks/`` (JupyterLab, the test
+    suite) or at the root (``jupytext --execute`` from there); this finds the root from either.
+    """
+    here = Path.cwd() if start is None else Path(start)
+    for folder in (here.resolve(), *here.resolve().parents):
+        if (folder / "jugglelib").is_dir() and (folder / "notebooks").is_dir():
+            return folder
+    raise FileNotFoundError(
+        f"{here} is not inside a jugglelib checkout (no folder above holds jugglelib/ and notebooks/)"
+    )
 
 
 @dataclass
@@ -109,12 +125,17 @@ class RunComparison:
 
 def compare_runs(run_a: str | os.PathLike, run_b: str | os.PathLike) -> RunComparison:
     """Compare the episodes two run folders have in common (thetas and returns, byte for byte)."""
-    paths = [sorted((Path(run) / "episodes").glob("episode_*.npz")) for run in (run_a, run_b)]
-    count = min(len(p) for p in paths)
+    from jugglelib.learning import RunFolder  # the run folder's files (a function-level import: the
+    # notebooks that need no simulation import this module without MuJoCo)
+
+    folders = (RunFolder(run_a), RunFolder(run_b))
+    done = [folder.completed_episodes() for folder in folders]
+    count = min(done)
     if count == 0:
-        raise ValueError(f"no episodes to compare: {run_a} has {len(paths[0])}, {run_b} has {len(paths[1])}")
+        raise ValueError(f"no episodes to compare: {run_a} has {done[0]}, {run_b} has {done[1]}")
     identical, difference, means = [], [], ([], [])
-    for path_a, path_b in zip(paths[0][:count], paths[1][:count], strict=True):
+    for k in range(count):
+        path_a, path_b = (folder.episode_file(k) for folder in folders)
         with np.load(path_a) as a, np.load(path_b) as b:
             if a["returns"].shape != b["returns"].shape:
                 raise ValueError(
@@ -132,17 +153,6 @@ def compare_runs(run_a: str | os.PathLike, run_b: str | os.PathLike) -> RunCompa
 # --------------------------------------------------------------------------------------------------
 # Notebook 03: the paper's figures next to the committed results
 # --------------------------------------------------------------------------------------------------
-
-# [ploeger2020]: abstract, Sec. 5, Figures 3-4 and App. A (real robot unless said otherwise)
-PAPER_FIGURES = {
-    "capped_in_last_episode": "25 of 25 (episode 20)",
-    "experience": "56 min of experience for 20 episodes of 25 rollouts",
-    "batch_size": "N = 25 converged most often (60 seeds at N = 10, 25, 50; simulation)",
-    "hand_tuned": "tuned by hand; 66.52 s mean over 30 rollouts capped at 120 s",
-    "fresh_seeds": "not reported (no held-out seeds)",
-    "endurance": "33 min, more than 4500 catches (second try; 15 min on the first)",
-    "ablation": "argued in words (no curve)",
-}
 
 
 def _json(path: Path) -> dict:
@@ -189,10 +199,13 @@ def _batch_rows(batch: dict) -> tuple[str, str]:
 def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLike) -> str:
     """Markdown table: each comparable figure of the paper, the committed simulation's, and what to read
     into the pair. ``results`` is ``data/results``, ``hand_tuned`` the hand-tuned policy file."""
+    from jugglelib.experiments import PAPER  # the one table of the paper's figures
+    from jugglelib.learning import RunFolder  # function-level, as in compare_runs
+
     results = Path(results)
-    learn = results / "learn"
-    config = _json(learn / "config.json")
-    episodes = sorted((learn / "episodes").glob("episode_*.npz"))
+    learn = RunFolder(results / "learn")
+    config = _json(learn.config_file)
+    episodes = [learn.episode_file(k) for k in range(learn.completed_episodes())]
     with np.load(episodes[-1]) as last:
         capped = int(np.sum(last["returns"] >= config["max_duration"]))
         count = int(last["returns"].shape[0])
@@ -217,33 +230,33 @@ def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLik
     rows = [
         (
             "rollouts at the 10 s cap in the last episode",
-            PAPER_FIGURES["capped_in_last_episode"],
+            PAPER["capped_in_last_episode"],
             f"{capped} of {count} (episode {len(episodes)}, seed {config['seed']})",
             "one run each; the paper's is on the robot",
         ),
         (
             "experience (sum of the rollouts' juggling time)",
-            PAPER_FIGURES["experience"],
+            PAPER["experience"],
             f"{experience:.0f} min (seed {config['seed']}); {np.median(minutes):.0f} min median, "
             f"{minutes.min():.0f}-{minutes.max():.0f} min over the {len(minutes)} seeds at N = 25",
             "the paper does not say what its 56 min count; here only the time the balls are juggled",
         ),
         (
             "batch size: final means that juggle 10 s in all 10 evaluation rollouts",
-            PAPER_FIGURES["batch_size"],
+            PAPER["batch_size"],
             batch_text,
             batch_verdict,
         ),
         (
             "the hand-tuned policy",
-            PAPER_FIGURES["hand_tuned"],
+            PAPER["hand_tuned"],
             f"a scripted CMA-ES search over the pattern ({budget:,} rollouts, {budget / learner_budget:.1f} times "
             f"the learner's {learner_budget}); {evaluation['hand_tuned']['mean_duration']:.2f} s",
             "not comparable: a person against a search with a larger budget, and 120 s is the cap",
         ),
         (
             "learning success on fresh seeds",
-            PAPER_FIGURES["fresh_seeds"],
+            PAPER["fresh_seeds"],
             f"seeds {batch['seeds'][0]}-{batch['seeds'][-1]}, used to choose the exploration width: "
             f"{_rate(batch['full_duration_fraction']['25'], len(batch['seeds']))}; fresh seeds "
             f"{fresh['seeds'][0]}-{fresh['seeds'][-1]}: {_rate(fresh['full_duration_fraction']['25'], len(fresh['seeds']))}",
@@ -251,7 +264,7 @@ def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLik
         ),
         (
             "endurance (tries stop at the first drop or at 33 min)",
-            PAPER_FIGURES["endurance"],
+            PAPER["endurance"],
             f"seed {config['seed']}: longest {max(seed0['durations']) / 60:.1f} min, ended by a drop; seeds "
             f"{', '.join(r['policy'].split('seed ')[-1].rstrip(')') for r in own)}: {capped_tries} of "
             f"{sum(len(r['durations']) for r in own)} tries stopped by the cap "
@@ -260,7 +273,7 @@ def paper_vs_simulation(results: str | os.PathLike, hand_tuned: str | os.PathLik
         ),
         (
             "ablation: the plot's curves against the table's figures",
-            PAPER_FIGURES["ablation"],
+            PAPER["ablation"],
             "; ".join(
                 f"{a}: last-episode rollouts {sampled[a]:.2f} s, final mean {final[a]:.2f} s" for a in sampled
             ),

@@ -53,11 +53,11 @@ import numpy as np
 from IPython.display import Image, Markdown, Video, display
 
 from jugglelib import experiments, figures, render
-from jugglelib.learning import LearnConfig, learn
-from jugglelib.notebook import choose, compare_runs, paper_vs_simulation
+from jugglelib.learning import LearnConfig, RunFolder, learn
+from jugglelib.notebook import choose, compare_runs, paper_vs_simulation, repository_root
 from jugglelib.policy import JugglingPolicy
 
-ROOT = Path.cwd().parent if Path.cwd().name == "notebooks" else Path.cwd()
+ROOT = repository_root()
 EXPERT = ROOT / "data" / "policies" / "expert.json"
 HAND_TUNED = ROOT / "data" / "policies" / "hand_tuned.json"
 RESULTS = ROOT / "data" / "results"
@@ -90,7 +90,9 @@ config = LearnConfig(policy=str(EXPERT), episodes=choose(20, 1), rollouts=25, ma
 run = learn(
     config,
     WORK / "learn",
-    on_episode=lambda k, r: print(f"episode {k + 1}: mean {r.mean():.2f} s, best {r.max():.2f} s"),
+    on_episode=lambda k, e: print(
+        f"episode {k + 1}: mean {e.returns.mean():.2f} s, best {e.returns.max():.2f} s"
+    ),
 )
 figures.learning_curve(run.returns, max_duration=config.max_duration, title="eREPS, seed 0 (this run)")
 
@@ -150,7 +152,7 @@ Video(str(learning_video.path), embed=True, width=640)
 # mean is that of the single episode above.
 
 # %%
-learned = JugglingPolicy.load(WORK / "learn" / "final_policy.json")
+learned = RunFolder(WORK / "learn").final_policy()
 cap = choose(120.0, 3.0)
 comparison = {
     name: experiments.evaluate_policy(policy, rollouts=choose(30, 3), max_duration=cap, seed=1)["durations"]
@@ -219,7 +221,7 @@ display(Markdown(experiments.results_table(RESULTS)))
 
 # %%
 for png in (
-    RESULTS / "learn" / "figures" / "learning_curve.png",
+    RunFolder(RESULTS / "learn").learning_curve_file,
     RESULTS / "evaluation" / "evaluation.png",
     RESULTS / "batch_size" / "batch_size.png",
     RESULTS / "exploration_width" / "sigma_0.007_seeds_60-119" / "batch_size.png",
@@ -330,7 +332,7 @@ short = LearnConfig(
 loud = NoiseModel(release_position_sigma=0.02, release_time_sigma=0.01)
 loud_run = learn(dataclasses.replace(short, noise=loud), SETTINGS_WORK / "loud_noise", figures=False)
 print("episode mean return (s):", [round(float(r.mean()), 2) for r in loud_run.returns])
-print("recorded:", json.loads((SETTINGS_WORK / "loud_noise" / "config.json").read_text())["noise"])
+print("recorded:", json.loads(RunFolder(SETTINGS_WORK / "loud_noise").config_file.read_text())["noise"])
 
 # %% [markdown]
 # **A custom objective.** The return of a rollout is its number of catches (`jugglelib.objective.Catches`);
@@ -341,4 +343,4 @@ print("recorded:", json.loads((SETTINGS_WORK / "loud_noise" / "config.json").rea
 catch_run = learn(dataclasses.replace(short, objective=Catches()), SETTINGS_WORK / "catches", figures=False)
 print("episode mean catches:", [round(float(r.mean()), 1) for r in catch_run.returns])
 assert (catch_run.returns == catch_run.catches).all()
-print("recorded:", json.loads((SETTINGS_WORK / "catches" / "config.json").read_text())["objective"])
+print("recorded:", json.loads(RunFolder(SETTINGS_WORK / "catches").config_file.read_text())["objective"])

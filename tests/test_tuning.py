@@ -10,14 +10,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_viz import no_leaks  # noqa: F401  (the leak guard fixture)
 
+from jugglelib import learning, sim, tuning, viz
 from jugglelib import policy as pol
-from jugglelib import sim, tuning, viz
 from jugglelib.policy import FULL_PARAMETER_NAMES, MIRROR, JugglingPolicy
 from jugglelib.safety import check
 from jugglelib.sim import feasibility
 from jugglelib.sim.model import ball_seat_frame
 from jugglelib.tuning import DEFAULT_POLICY_DIR, FULL, SYMMETRIC, PanelError, TuningPanel, slider_specs
 from jugglelib.tuning import improve as imp
+from jugglelib.tuning import layout as layout_module
 from jugglelib.tuning import panel as panel_module
 from jugglelib.tuning.view import VIA_POINTS, via_point_position
 from jugglelib.wam import JOINT_NAMES
@@ -128,7 +129,7 @@ def test_flights_are_listed_and_coloured_by_their_catch_error(panel):
     rows = panel.flight_list.value.split("<tr")[2:]
     assert len(rows) == len(prediction.flights) == 5
     for row, flight in zip(rows, prediction.flights, strict=True):
-        assert panel_module._VERDICT_HTML[flight.verdict] in row
+        assert layout_module._VERDICT_HTML[flight.verdict] in row
         assert f"{flight.catch_error * 1000:.0f}" in row and flight.verdict in row
     colours = panel.scene.points["flights_arcs"][1]
     released = [f for f in prediction.flights if f.released]
@@ -516,14 +517,14 @@ def test_improve_can_be_cancelled_and_then_loads_nothing(improving, monkeypatch)
 def test_the_sliders_stay_responsive_while_improve_runs(improving, monkeypatch):
     panel = improving
     inside, edited = threading.Event(), threading.Event()
-    real = imp.run_episode
+    real = learning.run_episode  # Improve runs learning.learn, which calls it once per episode
 
     def waiting(*args):  # the worker is in its episode until the main thread edited
         inside.set()
         assert edited.wait(60), "the edit did not complete while Improve ran"
         return real(*args)
 
-    monkeypatch.setattr(imp, "run_episode", waiting)
+    monkeypatch.setattr(learning, "run_episode", waiting)
     improver = panel.improve()
     assert inside.wait(60)
     panel.slider("throw_1", "shoulder_pitch").value = 1.11  # the kernel's thread, while Improve works

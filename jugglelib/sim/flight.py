@@ -21,7 +21,7 @@ stroke's ``start -> stroke_1`` throws ball 1, ``stroke_2 -> stroke_3`` ball 2; t
 begins, two segments of each ball's pattern later (:func:`throw_schedule`).
 
 Three parts of the model (checked against the simulation by :func:`agreement`; the table, from
-``python -m jugglelib.sim.flight``, is in the README):
+``python -m jugglelib flights``, is in the README):
 
 1. **The funnel's path is the tracked one, not the reference.** The paper's PD gains let the funnel lag
    the reference in the 0.1 s throws, so the reference's ball-seat kinematics would release the ball at
@@ -38,7 +38,7 @@ Three parts of the model (checked against the simulation by :func:`agreement`; t
    axis falls below what gravity gives a free ball"; the cone adds that a tilting funnel sheds the ball
    earlier.) But the ball then still rides the moving, tilting faces: released at the seat instead, the
    releases come 30-42 ms early and 11-17 cm from the simulated ones, the apexes 3-11 cm low and the landings
-   12-38 cm off (``python -m jugglelib.sim.flight --no-ride``). So from the seat on the ball moves as a free body inside the cone of positions its centre
+   12-38 cm off (``python -m jugglelib flights --no-ride``). So from the seat on the ball moves as a free body inside the cone of positions its centre
    can take (``rho <= h tan(alpha)`` above the seat, up to where the faces end), with frictionless
    inelastic contact at the simulation's 2 ms step; the **release** is its last contact. That is the
    funnel of :mod:`jugglelib.sim.funnel` as a smooth cone instead of 36 faces.
@@ -63,7 +63,8 @@ import numpy as np
 
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import funnel
-from jugglelib.sim.model import BALL_NAMES, SCENE_PATH, SEAT_SITE, controls, release_point
+from jugglelib.sim.model import BALL_NAMES, SEAT_SITE, release_point
+from jugglelib.sim.variant import NOMINAL, ModelVariant, plant, scene_spec
 from jugglelib.validate import InputError, float_array, positive
 
 __all__ = [
@@ -132,7 +133,7 @@ class Drag:
 
 #: The panel's "air drag" box: this project's choice, not a published figure (the simulation has no air):
 #: C_d 0.47, the textbook value for a smooth sphere at a thrown ball's Reynolds number (about 10^4), and
-#: room air, 1.2 kg/m^3. Its effect on the predictions: ``python -m jugglelib.sim.flight --drag`` (the
+#: room air, 1.2 kg/m^3. Its effect on the predictions: ``python -m jugglelib flights --drag`` (the
 #: agreement with the drag-free simulation: apexes about 1 cm lower).
 ROOM_AIR = Drag(coefficient=0.47, air_density=1.2)
 
@@ -352,17 +353,21 @@ class _Record:
 class FlightModel:
     """The arm of the scene, alone, for fast predictions: :meth:`predict` maps a policy to its flights.
 
-    Built once (the scene compiled without its balls, with the ball seat's sensors and a payload body for
-    a held ball; about 50 ms) and reused; not thread-safe (one :class:`mujoco.MjData`).
+    ``variant``: the model variant predicted (:mod:`jugglelib.sim.variant`: its balls, launcher, inertials
+    and PD, the controller of :attr:`jugglelib.sim.variant.Plant.controller`). Built once (the scene
+    compiled without its balls, with the ball seat's sensors and a payload body for a held ball; about
+    50 ms) and reused; not thread-safe (one :class:`mujoco.MjData`).
     """
 
     WINDOW = 0.2  # s of arm motion rolled out at a time (the rest is redone after an event)
 
-    def __init__(self, scene_path=SCENE_PATH, *, ride: bool = True):
+    def __init__(self, variant: ModelVariant = NOMINAL, *, ride: bool = True):
         self.ride = bool(
             ride
         )  # False: released where it leaves the seat (the ablation of the agreement table)
-        spec = mujoco.MjSpec.from_file(str(scene_path))
+        self.variant = variant
+        self.controller = plant(variant).controller
+        spec = scene_spec(variant)
         scene = spec.compile()
         ball = mujoco.mj_name2id(scene, mujoco.mjtObj.mjOBJ_BODY, BALL_NAMES[0])
         self.ball_mass = float(scene.body_mass[ball])
@@ -547,8 +552,9 @@ class FlightModel:
         dt = self.dt
         horizon = int(math.ceil((max(t.catch_time for t in schedule) + LATE_LANDING) / dt))
         window = int(round(self.WINDOW / dt))
-        q_ref, qd_ref, _ = policy.reference(np.arange(horizon + window + 1) * dt)
-        control = controls(q_ref, qd_ref)
+        times = self.controller.reference_time(np.arange(horizon + window + 1) * dt)
+        q_ref, qd_ref, _ = policy.reference(times)
+        control = self.controller.controls(q_ref, qd_ref)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = policy.start_position
         state = np.empty(mujoco.mj_stateSize(self.model, self._spec))
@@ -739,7 +745,7 @@ class Agreement:
 def agreement(
     policy: JugglingPolicy, model: FlightModel | None = None, *, drag: Drag | None = None
 ) -> tuple[Agreement, ...]:
-    """Each predicted flight of ``policy`` against a noise-free simulated rollout.
+    """Each predicted flight of ``policy`` against a noise-free simulated rollout (on the model's variant).
 
     A flight is compared only where the simulation went as the prediction assumes: every flight that
     landed before its release was caught in the simulated funnel (the ball within 2 cm of the seat,
@@ -753,7 +759,8 @@ def agreement(
     prediction = model.predict(policy, drag=drag)
     dt, g = model.dt, model.gravity
     duration = dt * math.ceil(prediction.seat_times[-1] / dt)
-    recording = rollouts(policy, 1, noise=None, max_duration=duration, record=True).recording
+    options = {"noise": None, "variant": model.variant, "max_duration": duration, "record": True}
+    recording = rollouts(policy, 1, **options).recording
     balls, seats = recording.balls[0], recording.seat[0]
     second = (balls[2:] - 2.0 * balls[1:-1] + balls[:-2]) / dt**2
     free = np.all(np.abs(second - g) < 1e-6, axis=-1)  # (T - 2, 2): x[j], x[j+1], x[j+2] on one parabola

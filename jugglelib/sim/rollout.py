@@ -5,7 +5,7 @@ and ball 1 seated in the funnel. The policy's reference (q_ref, qd_ref) is sampl
 (t_k = k dt, dt = control_dt = the 2 ms physics step) and turned into actuator controls
 ctrl_k = Kp q_ref(s_k) + Kd qd_ref(s_k) (+ torque noise) with s_k = max(t_k + delta - d, 0) (delta the
 release-time noise, d the controller's delay, 0 s unless a model variant sets one; Kp, Kd the compiled
-model's gains, :mod:`jugglelib.sim.variant`), so the whole controller
+model's gains, :class:`jugglelib.sim.model.Controller`, the one PD law), so the whole controller
 tau = clip(Kp (q_ref - q) + Kd (qd_ref - qd) + g(q)) runs inside MuJoCo's step: no Python per step.
 
 Rollouts run on ``mujoco.batch.Batch`` (one state row per rollout, stepped by MuJoCo's thread pool) in
@@ -50,8 +50,9 @@ from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
 DEFAULT_NOISE = NoiseModel()
 DEFAULT_CHUNK_DURATION = 0.5  # s of simulated time between checks for dropped balls
 
-#: a trajectory reference: times t (T,) s -> (q_ref, qd_ref), each (T, 4) rad and rad/s
-Reference = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: a reference as a function: times t (T,) s -> (q_ref, qd_ref), each (T, 4) rad and rad/s (the robot side's
+#: ``robot.backend.Reference`` is a reference sampled at the control steps)
+ReferenceFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class RolloutInputError(InputError):
@@ -169,7 +170,7 @@ def initial_qpos(starts: np.ndarray, episode: EpisodeNoise, variant: ModelVarian
 
 
 def simulate(
-    references: Sequence[Reference],
+    references: Sequence[ReferenceFunction],
     starts,
     *,
     holds,
@@ -228,9 +229,9 @@ def simulate(
         for reference, rows in _groups([references[i] for i in alive]):
             # one call per distinct reference: each rollout's clock shifted by its release delay, and
             # the reference reaching the controller late by the controller's delay
-            shifted = t[None, :] + episode.release_delay[alive[rows], None] - controller.delay
-            q_ref, qd_ref = reference(np.maximum(shifted, 0.0).ravel())
-            ctrl = controller.kp * q_ref + controller.kd * qd_ref
+            released = t[None, :] + episode.release_delay[alive[rows], None]
+            q_ref, qd_ref = reference(controller.reference_time(released).ravel())
+            ctrl = controller.controls(q_ref, qd_ref)
             control[np.ix_(rows, np.arange(steps), lay.actuators)] = ctrl.reshape(len(rows), steps, N_JOINTS)
         torques = draw_torques(noise, [rngs[i] for i in alive], steps)
         if torques is not None:
@@ -403,7 +404,7 @@ def simulate_references(
 # --------------------------------------------------------------------------------------------------
 
 
-def _groups(references: list[Reference]) -> list[tuple[Reference, np.ndarray]]:
+def _groups(references: list[ReferenceFunction]) -> list[tuple[ReferenceFunction, np.ndarray]]:
     """The distinct references (by identity) of a list, each with the rows that use it."""
     rows: dict[int, list[int]] = {}
     for row, reference in enumerate(references):
@@ -411,7 +412,7 @@ def _groups(references: list[Reference]) -> list[tuple[Reference, np.ndarray]]:
     return [(references[r[0]], np.array(r)) for r in rows.values()]
 
 
-def _policy_reference(policy: JugglingPolicy) -> Reference:
+def _policy_reference(policy: JugglingPolicy) -> ReferenceFunction:
     def reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q, qd, _ = policy.reference(t)
         return q, qd
@@ -419,7 +420,7 @@ def _policy_reference(policy: JugglingPolicy) -> Reference:
     return reference
 
 
-def _array_reference(q: np.ndarray, qd: np.ndarray, dt: float) -> Reference:
+def _array_reference(q: np.ndarray, qd: np.ndarray, dt: float) -> ReferenceFunction:
     def reference(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = t / dt
         k = np.clip(np.floor(x).astype(np.intp), 0, len(q) - 2)
