@@ -26,7 +26,14 @@ from jugglelib.sim import RolloutOptions, feasibility, rollouts
 from jugglelib.sim.flight import FlightModel
 from jugglelib.sim.model import controls, nominal_controller
 from jugglelib.sim.noise import NoiseModel
-from jugglelib.sim.variant import BallMass, ModelVariant, PDGains, VariantError, plant
+from jugglelib.sim.variant import (
+    BallMass,
+    BallRadius,
+    ControlDelay,
+    ModelVariant,
+    PDGains,
+    plant,
+)
 from jugglelib.validate import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,21 +127,29 @@ def _twin_rollout(backend, policy, duration):
     return backend.run(reference, abort=AbortSignal(), tracking_limit=1.0, rollout=key)
 
 
-def test_the_twin_simulates_the_variant(expert):
-    """A noise-free twin rollout is the simulation's, bit for bit, on the variant too (a heavier ball: the
-    gains are the nominal ones, which the twin's stepping uses)."""
-    heavy = ModelVariant("heavy ball", (BallMass(HEAVY),))
-    recording = rollouts(expert, 1, noise=None, variant=heavy, max_duration=1.0, record=True).recording
+@pytest.mark.parametrize(
+    "variant",
+    [
+        ModelVariant("heavy ball", (BallMass(HEAVY),)),
+        VARIANT,  # the PD gains: the twin steps the variant's controller
+        ModelVariant("late, big ball", (ControlDelay(0.005), BallRadius(0.0425))),
+    ],
+    ids=lambda v: v.name,
+)
+def test_the_twin_simulates_the_variant(expert, variant):
+    """A noise-free twin rollout is the simulation's, bit for bit, on the variant too: its model, its PD
+    gains and control delay, its balls."""
+    recording = rollouts(expert, 1, noise=None, variant=variant, max_duration=1.0, record=True).recording
     nominal = rollouts(expert, 1, noise=None, max_duration=1.0, record=True).recording
-    run = _twin_rollout(SimBackend(speed=math.inf, noise=None, variant=heavy), expert, 1.0)
+    run = _twin_rollout(SimBackend(speed=math.inf, noise=None, variant=variant), expert, 1.0)
     n = 400
     np.testing.assert_array_equal(run.q[:n], recording.arm_q[0, :n])
     assert not np.array_equal(run.q[:n], nominal.arm_q[0, :n])
 
 
-def test_the_twin_refuses_a_variant_it_cannot_step():
-    with pytest.raises(VariantError, match="PD gain Kp"):
-        SimBackend(speed=math.inf, noise=None, variant=VARIANT)
+def test_the_twin_refuses_what_is_not_a_variant():
+    with pytest.raises(TypeError, match="ModelVariant"):
+        SimBackend(speed=math.inf, noise=None, variant={"name": "heavy"})
 
 
 def test_serve_sim_passes_its_variant_and_noise_to_the_twin(tmp_path, monkeypatch, capsys):

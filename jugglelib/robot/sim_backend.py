@@ -40,10 +40,10 @@ from jugglelib.robot.backend import (
     tracking_abort_reason,
 )
 from jugglelib.robot.protocol import RolloutKey
-from jugglelib.sim.model import HOME_KEY, controls, layout, load_model
+from jugglelib.sim.model import HOME_KEY, layout, load_model
 from jugglelib.sim.noise import NoiseModel, draw_episode, draw_torques
 from jugglelib.sim.rollout import DEFAULT_NOISE, initial_qpos
-from jugglelib.sim.variant import NOMINAL, ModelVariant, VariantError, plant, scene_spec
+from jugglelib.sim.variant import NOMINAL, ModelVariant, plant
 from jugglelib.wam import N_JOINTS, wam4
 
 _PACE_SLACK = 0.001  # s: sleep only when this far ahead of the wall clock
@@ -55,9 +55,9 @@ class SimBackend(RobotBackend):
     ``speed``: simulated seconds per wall-clock second (``math.inf``: unpaced); ``seed``: root of the
     rollout noise; ``noise``: a :class:`jugglelib.sim.NoiseModel` or None (deterministic);
     ``initial_q``: the pose the arm holds at start (default: the scene's home keyframe, the juggling
-    start pose); ``variant``: the :class:`jugglelib.sim.ModelVariant` simulated (its edits of the masses,
-    inertials, friction and contacts; one that changes the PD, the control delay, the balls' radius or the
-    release point is refused, since the stepping below runs the nominal ones); ``ball_every``: ball
+    start pose); ``variant``: the :class:`jugglelib.sim.ModelVariant` simulated, all of it: the model's
+    edits (masses, inertials, friction, contacts, the balls), its PD gains and control delay (the
+    controller of :func:`jugglelib.sim.variant.plant`) and its release point; ``ball_every``: ball
     observations every this many control steps; ``ball_sink``: an
     object told the balls as they move during rollouts (``start(balls)``, ``sample(t, balls)``, ``end()``;
     :class:`jugglelib.tracking.live.LiveTwin` streams them as NatNet frames).
@@ -93,8 +93,12 @@ class SimBackend(RobotBackend):
         self._ball_sink = ball_sink
         self._spec = wam4()
         self.control_dt = self._spec.control_dt
-        self.variant = _twin_variant(variant)
-        self._model = load_model() if variant == NOMINAL else scene_spec(variant).compile()
+        if not isinstance(variant, ModelVariant):
+            raise TypeError(f"variant must be a jugglelib.sim.ModelVariant, got {type(variant).__name__}")
+        self.variant = variant
+        setup = plant(variant)  # its controller (gains, delay); the model compiled afresh for this twin
+        self._controller = setup.controller
+        self._model = load_model() if variant == NOMINAL else setup.model
         if self._model.opt.timestep != self.control_dt:
             raise RuntimeError(
                 f"model timestep {self._model.opt.timestep} s differs from control_dt {self.control_dt} s"
@@ -178,7 +182,7 @@ class SimBackend(RobotBackend):
         steps = max(1, int(round(seconds * self.speed / self.control_dt)))
         wall0 = time.monotonic()
         for k in range(steps):
-            self._step(controls(self._hold_target(), np.zeros(N_JOINTS)))
+            self._step(self._controller.controls(self._hold_target(), np.zeros(N_JOINTS)))
             self._publish()
             self._pace(wall0, k + 1)
         try:
@@ -216,7 +220,7 @@ class SimBackend(RobotBackend):
         episode, rng = self._rollout_noise(key, hold)
         mujoco.mj_resetData(self._model, self._data)
         self._warnings[:] = 0
-        self._data.qpos[:] = initial_qpos(reference.q[:1], episode)[0]
+        self._data.qpos[:] = initial_qpos(reference.q[:1], episode, self.variant)[0]
         self._data.qvel[:] = 0.0
         delay = float(episode.release_delay[0])
         held = 0
@@ -257,7 +261,12 @@ class SimBackend(RobotBackend):
             held, release_time, torques = self._start_rollout(reference, rollout)
         q_ref, qd_ref = reference.q, reference.qd
         ball2, release = self._ball2_qpos, self._data.qpos[self._ball2_qpos : self._ball2_qpos + 3].copy()
-        ctrl = controls(q_ref, qd_ref)
+        if self._controller.delay > 0:  # the reference reaches the controller late, as in jugglelib.sim
+            ctrl = self._controller.controls(
+                *reference.function(self._controller.reference_time(reference.time))
+            )
+        else:
+            ctrl = self._controller.controls(q_ref, qd_ref)
         if torques is not None:
             ctrl = ctrl + torques
         n = reference.n
@@ -318,25 +327,3 @@ class SimBackend(RobotBackend):
             ball_position=ball_log[kept] if rollout is not None else None,
             release_time=release_time,
         )
-
-
-def _twin_variant(variant: ModelVariant) -> ModelVariant:
-    """``variant`` if the twin can run it: one whose controller (gains, delay), balls' radius and release
-    point are the nominal ones (what :meth:`SimBackend.run` and the rollout's start use)."""
-    if not isinstance(variant, ModelVariant):
-        raise TypeError(f"variant must be a jugglelib.sim.ModelVariant, got {type(variant).__name__}")
-    edited, nominal = plant(variant), plant(NOMINAL)
-    for name, a, b in (
-        ("PD gain Kp", edited.controller.kp, nominal.controller.kp),
-        ("PD gain Kd", edited.controller.kd, nominal.controller.kd),
-        ("control delay", edited.controller.delay, nominal.controller.delay),
-        ("ball radius", edited.ball_radius, nominal.ball_radius),
-        ("release point", edited.release, nominal.release),
-    ):
-        if not np.array_equal(a, b):
-            raise VariantError(
-                f"variant {variant.name!r} changes the {name} ({np.round(a, 6).tolist()} instead of "
-                f"{np.round(b, 6).tolist()}), which the twin does not simulate yet; run it with "
-                "jugglelib.sim.rollouts"
-            )
-    return variant
