@@ -30,7 +30,7 @@ import numpy as np
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import load_model, rollouts
 from jugglelib.sim.model import layout
-from jugglelib.sim.noise import EpisodeNoise
+from jugglelib.sim.noise import StartNoise
 from jugglelib.sim.rollout import initial_qpos
 from jugglelib.wam import wam4
 
@@ -47,7 +47,7 @@ def best_time(fn, repeats: int) -> float:
 
 
 def initial_states(model: mujoco.MjModel, policy: JugglingPolicy, n: int) -> np.ndarray:
-    quiet = EpisodeNoise(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 2)))
+    quiet = StartNoise(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 2)))
     qpos = initial_qpos(np.tile(policy.start_position, (n, 1)), quiet)
     data = mujoco.MjData(model)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

@@ -27,7 +27,7 @@ from jugglelib.sim import (
 )
 from jugglelib.sim import rollout as rollout_module
 from jugglelib.sim.model import layout
-from jugglelib.sim.noise import draw_episode, draw_torques, generators
+from jugglelib.sim.noise import draw_starts, draw_torques, generators
 from jugglelib.wam import wam4
 
 EXPERT = Path(__file__).resolve().parents[1] / "data" / "policies" / "expert.json"
@@ -143,11 +143,11 @@ def test_bad_noise_settings_name_the_field(field, value):
 
 
 def test_each_rollouts_noise_depends_only_on_seed_and_index():
-    three = draw_episode(DEFAULT_NOISE, generators(7, 3), np.full(3, 0.1))
-    five = draw_episode(DEFAULT_NOISE, generators(7, 5), np.full(5, 0.1))
+    three = draw_starts(DEFAULT_NOISE, generators(7, 3), np.full(3, 0.1))
+    five = draw_starts(DEFAULT_NOISE, generators(7, 5), np.full(5, 0.1))
     np.testing.assert_array_equal(three.release_offset, five.release_offset[:3])
     np.testing.assert_array_equal(three.release_delay, five.release_delay[:3])
-    other = draw_episode(DEFAULT_NOISE, generators(8, 3), np.full(3, 0.1))
+    other = draw_starts(DEFAULT_NOISE, generators(8, 3), np.full(3, 0.1))
     assert not np.array_equal(three.release_offset, other.release_offset)
     rngs_a, rngs_b = generators(7, 2), generators(7, 2)
     chunked = np.concatenate(
@@ -158,7 +158,7 @@ def test_each_rollouts_noise_depends_only_on_seed_and_index():
 
 def test_release_delay_is_clipped_to_the_hold():
     wild = NoiseModel(release_time_sigma=1.0)
-    delay = draw_episode(wild, generators(0, 200), np.full(200, 0.1)).release_delay
+    delay = draw_starts(wild, generators(0, 200), np.full(200, 0.1)).release_delay
     assert np.abs(delay).max() <= 0.1 and np.abs(delay).max() == 0.1
 
 

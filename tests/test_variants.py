@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from jugglelib import sim
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim import catalogue, funnel
-from jugglelib.sim.noise import EpisodeNoise
+from jugglelib.sim.noise import StartNoise
 from jugglelib.sim.randomization import Factor, VariantDistribution
 from jugglelib.sim.rollout import initial_qpos
 from jugglelib.sim.variant import (
@@ -127,9 +127,9 @@ def _settled(variant: ModelVariant, seconds: float = 0.3):
     model, lay = setup.model, setup.layout
     data = mujoco.MjData(model)
     start = np.array([EXPERT.start_position])
-    data.qpos[:] = initial_qpos(
-        start, EpisodeNoise(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 2))), variant
-    )[0]
+    data.qpos[:] = initial_qpos(start, StartNoise(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 2))), variant)[
+        0
+    ]
     data.ctrl[lay.actuators] = setup.controller.kp * EXPERT.start_position
     for _ in range(round(seconds / model.opt.timestep)):
         mujoco.mj_step(model, data)

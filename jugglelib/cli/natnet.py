@@ -21,6 +21,7 @@ from jugglelib.io import atomic_write_json
 from jugglelib.tracking.server import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
+    DEFAULT_MULTICAST_GROUP,
     MODE_EDIT,
     MODE_LIVE,
     NatNetServer,
@@ -107,7 +108,7 @@ def add_server_options(parser, *, prefix: str = "natnet-") -> None:
     group.add_argument(
         f"--{prefix}multicast",
         metavar="GROUP",
-        help="stream to this multicast group (Motive: 239.255.42.99); default unicast",
+        help=f"stream to this multicast group (Motive: {DEFAULT_MULTICAST_GROUP}); default unicast",
     )
     group.add_argument(
         f"--{prefix}rate", type=rate, default=240.0, help="frame rate, 120 to 360 Hz (default %(default)s)"

@@ -65,8 +65,6 @@ LEASE_OPERATIONS = (
     Operation.HOLD,
     Operation.ACKNOWLEDGE,
 )
-#: Operations that move the arm: refused while the server is stopped (section 7).
-MOTION_OPERATIONS = (Operation.MOVE_TO, Operation.EXECUTE)
 
 
 class Mode(StrEnum):
@@ -120,7 +118,6 @@ class ErrorCode(StrEnum):
 
 
 MODES = tuple(Mode)
-JOB_STATUSES = tuple(JobStatus)
 STATE_TOPIC = b"state"
 MAX_WAIT = 30.0  # s, the longest a request may ask the server to hold its reply
 #: bytes: the largest request a server accepts; the transport drops a larger one unread

@@ -41,7 +41,7 @@ from jugglelib.robot.backend import (
 )
 from jugglelib.robot.protocol import RolloutKey
 from jugglelib.sim.model import HOME_KEY, layout, load_model
-from jugglelib.sim.noise import NoiseModel, draw_episode, draw_torques
+from jugglelib.sim.noise import NoiseModel, draw_starts, draw_torques
 from jugglelib.sim.rollout import DEFAULT_NOISE, initial_qpos
 from jugglelib.sim.variant import NOMINAL, ModelVariant, plant
 from jugglelib.wam import N_JOINTS, wam4
@@ -204,7 +204,7 @@ class SimBackend(RobotBackend):
             [self._seed, key.episode, key.index, key.attempt, int(key.trajectory_hash[:16], 16)]
         )
         rng = np.random.default_rng(sequence)
-        episode = draw_episode(self._noise, [rng], [hold])
+        episode = draw_starts(self._noise, [rng], [hold])
         return episode, rng
 
     def _balls_now(self, balls) -> np.ndarray:

@@ -17,7 +17,7 @@ The reward and the catch rule are defined in :mod:`jugglelib.reward`.
 """
 
 from jugglelib.sim.model import SCENE_PATH, load_model
-from jugglelib.sim.noise import EpisodeNoise, NoiseModel, NoiseModelError
+from jugglelib.sim.noise import NoiseModel, NoiseModelError, StartNoise
 from jugglelib.sim.rollout import (
     DEFAULT_NOISE,
     Recording,
@@ -37,7 +37,7 @@ __all__ = [
     "DEFAULT_NOISE",
     "NOMINAL",
     "SCENE_PATH",
-    "EpisodeNoise",
+    "StartNoise",
     "ModelVariant",
     "NoiseModel",
     "NoiseModelError",

@@ -31,7 +31,7 @@ import numpy as np
 
 from jugglelib.policy import JugglingPolicy
 from jugglelib.sim.model import controls, layout, load_model, release_point
-from jugglelib.sim.noise import EpisodeNoise
+from jugglelib.sim.noise import StartNoise
 from jugglelib.sim.rollout import initial_qpos
 
 EXPERT = Path(__file__).resolve().parents[2] / "data" / "policies" / "expert.json"  # the checkout's
@@ -73,7 +73,7 @@ def seat_path(policy: JugglingPolicy, duration: float = LOOK_AHEAD) -> tuple[np.
     control = np.zeros((1, time.size, model.nu))
     control[0][:, lay.actuators] = controls(q_ref, qd_ref)
     data = mujoco.MjData(model)
-    still = EpisodeNoise(
+    still = StartNoise(
         release_offset=np.zeros((1, 3)), release_delay=np.zeros(1), seat_offset=np.zeros((1, 2))
     )
     data.qpos[:] = initial_qpos(np.array([policy.start_position]), still)[0]

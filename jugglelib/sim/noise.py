@@ -109,8 +109,8 @@ def noise_from_dict(data: Any) -> NoiseModel | None:
 
 
 @dataclass(frozen=True)
-class EpisodeNoise:
-    """The start-of-episode draws of one batch of rollouts (``noise=None`` gives all zeros)."""
+class StartNoise:
+    """The start-of-rollout draws of one batch of rollouts (``noise=None`` gives all zeros)."""
 
     release_offset: np.ndarray  # (N, 3) m, added to ball 2's release point
     release_delay: np.ndarray  # (N,) s, delta: the reference is evaluated at max(t + delta, 0)
@@ -134,14 +134,14 @@ def generators(seed, n: int) -> list[np.random.Generator]:
     return [np.random.default_rng(child) for child in sequence.spawn(n)]
 
 
-def draw_episode(noise: NoiseModel | None, rngs: list[np.random.Generator], holds) -> EpisodeNoise:
-    """Start-of-episode noise for each rollout; each generator draws release (3), delay (1), seat (2) in order.
+def draw_starts(noise: NoiseModel | None, rngs: list[np.random.Generator], holds) -> StartNoise:
+    """Start-of-rollout noise for each rollout; each generator draws release (3), delay (1), seat (2) in order.
 
     ``holds`` (N,) s: each rollout's hold at the start pose, the bound of |delta|.
     """
     n = len(rngs)
     if noise is None:
-        return EpisodeNoise(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 2)))
+        return StartNoise(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 2)))
     release = np.empty((n, 3))
     delay = np.empty(n)
     seat = np.empty((n, 2))
@@ -150,7 +150,7 @@ def draw_episode(noise: NoiseModel | None, rngs: list[np.random.Generator], hold
         delay[i] = rng.normal(0.0, noise.release_time_sigma)
         seat[i] = rng.normal(0.0, noise.seat_sigma, 2)
     holds = np.asarray(holds, dtype=float)
-    return EpisodeNoise(release, np.clip(delay, -holds, holds), seat)
+    return StartNoise(release, np.clip(delay, -holds, holds), seat)
 
 
 def draw_torques(noise: NoiseModel | None, rngs: list[np.random.Generator], nstep: int) -> np.ndarray | None:

@@ -42,7 +42,7 @@ from jugglelib.policy import JugglingPolicy, PolicyError
 from jugglelib.safety import UnsafeTrajectoryError, check
 from jugglelib.sim import funnel
 from jugglelib.sim.model import ball_seat_frame
-from jugglelib.sim.noise import EpisodeNoise, NoiseModel, draw_episode, draw_torques, generators
+from jugglelib.sim.noise import NoiseModel, StartNoise, draw_starts, draw_torques, generators
 from jugglelib.sim.variant import NOMINAL, ModelVariant, plant
 from jugglelib.validate import InputError, JugglelibError
 from jugglelib.wam import JOINT_NAMES, N_JOINTS, wam4
@@ -137,7 +137,7 @@ class RolloutResult:
     nstep: np.ndarray  # (N,) int, physics steps simulated (a stopped rollout runs to the end of its chunk)
     dt: float  # s, control and physics step
     max_duration: float  # s, the cap
-    noise: EpisodeNoise  # the start-of-episode noise each rollout got
+    noise: StartNoise  # the start-of-rollout noise each rollout got
     recording: Recording | None = None  # with record=True
 
     def __len__(self) -> int:
@@ -149,7 +149,7 @@ class RolloutResult:
         return self.durations >= self.max_duration
 
 
-def initial_qpos(starts: np.ndarray, episode: EpisodeNoise, variant: ModelVariant = NOMINAL) -> np.ndarray:
+def initial_qpos(starts: np.ndarray, episode: StartNoise, variant: ModelVariant = NOMINAL) -> np.ndarray:
     """Initial qpos (N, nq): arm at rest at each start pose, ball 1 seated (with offset), ball 2 at release."""
     setup = plant(variant)
     model, lay, release = setup.model, setup.layout, setup.release
@@ -207,7 +207,7 @@ def simulate(
         raise RuntimeError(f"model timestep {model.opt.timestep} s differs from wam4 control_dt {dt} s")
 
     rngs = generators(0 if seed is None else seed, n)
-    episode = draw_episode(noise, rngs, holds)
+    episode = draw_starts(noise, rngs, holds)
     batch = mujoco.batch.Batch(model, n, nthread=threads)
     batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
     batch.bind("qpos")[:] = initial_qpos(starts, episode, options.variant)

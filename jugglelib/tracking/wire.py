@@ -57,11 +57,9 @@ MAX_ITEMS = 65_536  # absolute cap on any count, on top of the cap from the byte
 MAX_NAME_BYTES = 256  # MAX_NAMELENGTH in the SDK, the NUL included [natnet-sdk, NatNetTypes.h]
 
 I32 = struct.Struct("<i")
-U16 = struct.Struct("<H")
 HEADER = struct.Struct("<HH")
 VEC3 = struct.Struct("<3f")
 QUAT = struct.Struct("<4f")
-F32 = struct.Struct("<f")
 
 
 class NatNetError(InputError):
