@@ -359,6 +359,23 @@ class FastMoves(Broken):
         return dataclasses.replace(info, move_velocity=info.move_velocity / 2)
 
 
+class MovesPastTheMargin(Broken):
+    """move_to checks its target against the joint range itself, not the range less the margin it reports."""
+
+    rule, message = "move_to refuses a target outside the joint range less its margin", "unsafe_trajectory"
+    motion = True
+
+    def __init__(self, backend, config):
+        super().__init__(backend, config)
+        self._reported = config
+        self.config = dataclasses.replace(
+            config, limits=dataclasses.replace(config.limits, position_margin=0.0)
+        )
+
+    def info(self):
+        return dataclasses.replace(super().info(), limits=self._reported.limits)
+
+
 class AnswersStrangers(Broken):
     """Encrypts, but lets any CURVE key in: its allow-list is ignored."""
 

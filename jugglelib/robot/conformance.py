@@ -1006,6 +1006,24 @@ def _move_speed(s: Suite) -> str:
     return "; ".join(notes)
 
 
+@rule("move_to refuses a target outside the joint range less its margin", "4", motion=True)
+def _move_range(s: Suite) -> str:
+    s.at_start()
+    limits = s.info["limits"]
+    margin = float(limits["position_margin"])
+    before = s.state()
+    for side, bound in (("upper", +1), ("lower", -1)):
+        edge = float(limits[f"position_{side}"][0]) - bound * margin  # the shoulder yaw's safe bound
+        target = np.asarray(s.policy.start_position, dtype=float).copy()
+        target[0] = edge + bound * margin / 2  # inside the joint's range, outside the safe range
+        s.main.refused("move_to", {"lease_id": s.acquire(), "q": target}, ErrorCode.UNSAFE_TRAJECTORY)
+    after = s.state()
+    _expect(after["job"] is None and after["mode"] == "hold", "a refused move_to started a job")
+    moved = float(np.max(np.abs(np.asarray(after["q"]) - np.asarray(before["q"]))))
+    _expect(moved <= 1e-3, f"the arm moved {moved:.4f} rad after a refused move_to")
+    return f"shoulder yaw {margin / 2:g} rad beyond each safe bound refused"
+
+
 def _observe_job(s: Suite, job_id: str, mode: str) -> int:
     """Poll get_state until ``job_id`` ends; every state naming it must be in ``mode``. Returns how many did."""
     seen = 0
