@@ -1,8 +1,11 @@
 """Run the survivors of a cosmic-ray session again, against the suite as it is now (after rules were added
-for them) and against the twin paced at 1x (the rules that need real time run too), one ``cosmic-ray
-mutate-and-test`` each; prints each one's outcome.
+for them), by default against the twin paced at 1x (the rules that need real time run too), one
+``cosmic-ray mutate-and-test`` each; prints each one's outcome.
 
-    python benchmarks/mutation/rerun.py SESSION.sqlite
+    python benchmarks/mutation/rerun.py SESSION.sqlite [--jobs ID ...] [--probe="--ttl 2"]
+
+``--jobs``: only the survivors whose job ids start with these (the non-equivalent ones; an equivalent
+mutant survives any suite).
 """
 
 from __future__ import annotations
@@ -16,15 +19,17 @@ from pathlib import Path
 from cosmic_ray.work_db import WorkDB, use_db
 from cosmic_ray.work_item import TestOutcome
 
-PROBE = f"{sys.executable} benchmarks/mutation/probe.py --paced"
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("session")
+    parser.add_argument("--jobs", nargs="*", default=None, help="job id prefixes (default: every survivor)")
+    parser.add_argument("--probe", default="--paced", help="the probe's options (default: --paced)")
     args = parser.parse_args()
     with use_db(args.session, WorkDB.Mode.open) as db:
         survivors = [i for i, r in db.completed_work_items if r.test_outcome == TestOutcome.SURVIVED]
+    if args.jobs is not None:
+        survivors = [i for i in survivors if i.job_id.startswith(tuple(args.jobs))]
     for item in survivors:
         mutation = item.mutations[0]
         done = subprocess.run(
@@ -36,7 +41,7 @@ def main() -> None:
                 str(mutation.module_path),
                 mutation.operator_name,
                 str(mutation.occurrence),
-                PROBE,
+                f"{sys.executable} benchmarks/mutation/probe.py {args.probe}",
             ],
             capture_output=True,
             text=True,

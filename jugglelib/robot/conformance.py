@@ -588,7 +588,17 @@ def _validate(s: Suite) -> str:
         )
     figures = body.get("feasibility")
     notes = []
-    if figures:
+    if figures:  # the figures of section 4, each of its shape
+        for name in ("torque_peak", "torque_time", "torque_limit"):
+            _expect(np.shape(figures.get(name)) == (4,), f"feasibility.{name} is not 4 numbers")
+        exact = (figures.get("exact_torque_peak"), figures.get("exact_torque_time"))
+        _expect(
+            all(x is None for x in exact) or all(np.shape(x) == (4,) for x in exact),
+            "feasibility.exact_torque_peak and exact_torque_time must be 4 numbers each, or both nil",
+        )
+        for name in ("tracking_error", "clearance", "clearance_time", "clearance_margin"):
+            _expect(isinstance(figures.get(name), float | int), f"feasibility.{name} is not a number")
+        _expect(len(figures.get("clearance_bodies") or ()) == 2, "feasibility.clearance_bodies is not a pair")
         for what, pattern in (("torque", too_strong(s.policy)), ("clearance", too_close(s.policy))):
             report = s.main.ok("validate", {"trajectory": trajectory_document(pattern, 1.5)})
             broken = _figures_say_unsafe(report.get("feasibility") or figures)
@@ -655,7 +665,15 @@ def _lease(s: Suite) -> None:
             f"lease_held says the lease expires in {expires!r} s; renewed just now, it has {least:.3f}-{ttl:g} s",
         )
         for op, body in _stranger_requests(s, "not-the-lease"):
-            other.refused(op, body, ErrorCode.LEASE_HELD)
+            renewed = time.monotonic()
+            s.main.ok("heartbeat", {"lease_id": lease})
+            details = other.refused(op, body, ErrorCode.LEASE_HELD)["details"]
+            least = ttl - (time.monotonic() - renewed)
+            _expect(
+                least - 0.01 <= details.get("expires_in", -1) <= ttl + 0.01,
+                f"{op}'s lease_held says the lease expires in {details.get('expires_in')!r} s; renewed just "
+                f"now, it has {least:.3f}-{ttl:g} s",
+            )
     finally:
         other.close()
     _expect(s.main.ok("heartbeat", {"lease_id": lease}).get("ttl") == s.info["lease_ttl"], "heartbeat ttl")
@@ -700,6 +718,10 @@ def _lapse(s: Suite) -> str:
     sent = time.monotonic()
     lease = s.main.ok("acquire", {"client": s.name})["lease_id"]
     held_until(sent, "acquire")
+    s.lapse(lease)
+    s.main.refused("heartbeat", {"lease_id": lease}, ErrorCode.LEASE_LOST)
+    lease = s.main.ok("acquire", {"client": s.name})["lease_id"]  # again, renewed half-way by a heartbeat
+    time.sleep(0.5 * ttl)
     sent = time.monotonic()
     s.main.ok("heartbeat", {"lease_id": lease})
     renewed = time.monotonic()
@@ -733,6 +755,22 @@ def _odd_stops(s: Suite) -> Iterator[tuple[str, int, bytes]]:
     yield "a REQ socket", zmq.REQ, stop()
 
 
+def _stop_socket_only(s: Suite) -> Iterator[tuple[str, int, bytes]]:
+    """What the stop socket obeys as a stop too: every message from an allowed key (section 7)."""
+    yield "another op", zmq.DEALER, encode_request("get_state", {}, "other-op")
+    yield "bytes that are not msgpack", zmq.DEALER, b"\xc1 stop!"
+
+
+def _id_of(data: bytes) -> str | None:
+    """The string id of a msgpack map, or None."""
+    try:
+        message = unpack(data)
+    except Exception:
+        return None
+    rid = message.get("id") if isinstance(message, dict) else None
+    return rid if isinstance(rid, str) and rid else None
+
+
 def _obeyed(s: Suite, endpoint: str, what: str, kind: int, data: bytes) -> None:
     """Send a stop from a socket of ``kind``; it must be answered, latch, and be acknowledged."""
     sock = s.context.socket(kind)
@@ -743,9 +781,12 @@ def _obeyed(s: Suite, endpoint: str, what: str, kind: int, data: bytes) -> None:
     try:
         sock.send(data)
         _expect(sock.poll(int(1000 * s.timeout)), f"a stop with {what} was not answered")
-        sock.recv_multipart()
+        answer = sock.recv_multipart()
     finally:
         sock.close(linger=0)
+    rid, echoed = _id_of(data), _id_of(answer[-1])
+    if rid:  # an id that can be read is echoed (section 2)
+        _expect(echoed == rid, f"the reply to a stop with {what} carries id {echoed!r}, not {rid!r}")
     state = s.state()
     _expect(state["mode"] == "stopped", f"a stop with {what} was not obeyed: the mode is {state['mode']!r}")
     s.acknowledge()
@@ -759,6 +800,9 @@ def _stop_socket(s: Suite) -> str:
         _obeyed(s, s.info["stop_endpoint"], f"{what} on the stop socket", kind, data)
         _obeyed(s, s.endpoint, f"{what} on the main socket", kind, data)
         count += 2
+    for what, kind, data in _stop_socket_only(s):
+        _obeyed(s, s.info["stop_endpoint"], f"{what} on the stop socket", kind, data)
+        count += 1
     stop = s.peer(s.info["stop_endpoint"])
     try:
         body = stop.ok("stop", {"client": s.name})
