@@ -304,13 +304,21 @@ def test_random_msgpack_values_are_refused_as_bad_requests(raw, message):
 
 
 @given(message=envelopes())
-def test_malformed_envelopes_name_the_field_and_other_versions_are_refused(raw, message):
+def test_malformed_envelopes_name_the_field_and_other_versions_are_refused(raw, controller, message):
+    """... except a stop, which is obeyed whatever its envelope (docs/robot-protocol.md, section 7)."""
     main, _ = raw
     reply = main.exchange([pack(message)])
     rid = message.get("id")
-    _check(reply, rid if isinstance(rid, str) else "")
+    readable = isinstance(rid, str) and 0 < len(rid) <= 128
+    op = message.get("op")
+    stop = isinstance(op, str) and op == "stop"  # a str, or the Operation (a StrEnum) packed as one
+    _check(reply, rid if isinstance(rid, str) and (readable or not stop) else "")
     version = message.get("version")
-    if not _same(message.get("protocol"), PROTOCOL):
+    if stop:
+        assert reply.ok and {"aborted", "held"} <= set(reply.body)
+        assert controller.get_state().mode == "stopped"
+        controller.acknowledge_stop()
+    elif not _same(message.get("protocol"), PROTOCOL):
         assert reply.error.code == "bad_request" and "field protocol" in reply.error.message
     elif not _same(version, PROTOCOL_VERSION):
         assert reply.error.code == "version_mismatch"
