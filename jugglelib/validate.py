@@ -69,6 +69,7 @@ def apart(value: float, limit: float, digits: int = 6) -> tuple[str, str]:
     >>> apart(125.8, 125.0, 4)
     ('125.8', '125')
     """
+    value, limit = value + 0.0, limit + 0.0  # -0.0 reads as 0, as it equals 0
     for precision in range(digits, 18):
         shown = f"{value:.{precision}g}", f"{limit:.{precision}g}"
         if shown[0] != shown[1] or value == limit:

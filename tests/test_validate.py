@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from jugglelib import validate
@@ -136,6 +136,7 @@ def test_the_copy_check_sees_a_home_made_check(tmp_path):
     st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False),
     st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False),
 )
+@example(0.0, -0.0)  # equal: both read 0
 def test_apart_prints_two_different_numbers_differently(value, limit):
     shown = validate.apart(value, limit)
     assert (shown[0] != shown[1]) == (value != limit)
