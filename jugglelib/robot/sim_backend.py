@@ -96,8 +96,10 @@ class SimBackend(RobotBackend):
         if not isinstance(variant, ModelVariant):
             raise TypeError(f"variant must be a jugglelib.sim.ModelVariant, got {type(variant).__name__}")
         self.variant = variant
-        setup = plant(variant)  # its controller (gains, delay); the model compiled afresh for this twin
+        setup = plant(variant)  # its controller (gains, delay) and its compiled model
         self._controller = setup.controller
+        # plant() caches its model and jugglelib.sim steps it too: shared, which is safe since stepping only
+        # reads an MjModel (each stepper has its own MjData); the nominal twin keeps its own, as before
         self._model = load_model() if variant == NOMINAL else setup.model
         if self._model.opt.timestep != self.control_dt:
             raise RuntimeError(
